@@ -1,0 +1,142 @@
+"""The build driver: runs stages in order on a dask client and writes the build report."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import time
+from pathlib import Path
+from typing import Any, Iterable
+
+from pipeline.config import canonical_json, stable_hash
+from pipeline.configs import BuildConfig
+from pipeline.errors import PipelineError
+from pipeline.files import atomic_write_json
+from pipeline.runner import (BuildContext, Partition, Stage, read_stage_manifest, reusable,
+                             run_partition_task, stage_manifest_path)
+
+log = logging.getLogger(__name__)
+
+
+@dataclasses.dataclass
+class StageSummary:
+    stage: str
+    partitions_run: int
+    partitions_reused: int
+    units: int
+    counts: dict[str, Any]
+    quarantined: int
+    wall_s: float
+    cpu_s: float
+    skipped: bool = False
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+def make_context(config: BuildConfig, *, split: str, nuscenes: str | Path, version: str,
+                 text: str | Path | None, out: str | Path) -> BuildContext:
+    configs = tuple((name, canonical_json(config.stage(name))) for name in BuildConfig.STAGE_FIELDS)
+    return BuildContext(split=split, out=str(Path(out) / split), nuscenes=str(nuscenes), version=version,
+                        text=str(text) if text else None, on_error=config.run.on_error, configs=configs)
+
+
+def _sum_counts(manifests: Iterable[dict[str, Any]]) -> dict[str, Any]:
+    total: dict[str, Any] = {}
+    for m in manifests:
+        for k, v in m.get("counts", {}).items():
+            if isinstance(v, (int, float)) and not isinstance(v, bool):
+                total[k] = total.get(k, 0) + v
+    return total
+
+
+def _quarantined(manifests: Iterable[dict[str, Any]]) -> int:
+    return sum(n for m in manifests for reasons in m.get("quarantine", {}).values() for n in reasons.values())
+
+
+def run_stage(client: Any, stage: Stage, ctx: BuildContext, config: BuildConfig) -> StageSummary:
+    from pipeline.progress import track
+
+    cfg = config.stage(stage.name)
+    t0 = time.perf_counter()
+    upstream = {d: read_stage_manifest(ctx, d)["fingerprint"] for d in stage.deps}
+    base = stable_hash({"stage": stage.name, "config": cfg.config_hash(), "upstream": upstream,
+                        "input": stage.input_fingerprint(ctx, cfg)})
+    parts: list[Partition] = stage.partitions(ctx, cfg)
+    stage_dir = ctx.stage_dir(stage.name)
+    keys = {p.id: stable_hash({"base": base, "part": p.fingerprint()}) for p in parts}
+    if len(keys) != len(parts):
+        raise RuntimeError(f"stage {stage.name}: duplicate partition ids")
+    done: dict[str, dict[str, Any]] = {}
+    for p in parts:
+        m = reusable(stage_dir, p.id, keys[p.id])
+        if m is not None:
+            done[p.id] = m
+    reused = len(done)
+    todo = [p for p in parts if p.id not in done]
+    previous = _previous_manifest(ctx, stage.name)
+    if not todo and previous and previous.get("base") == base and set(previous.get("partitions", {})) == set(keys):
+        m_all = list(done.values())
+        return StageSummary(stage.name, 0, reused, sum(p.units for p in parts), _sum_counts(m_all),
+                            _quarantined(m_all), 0.0, 0.0, skipped=True)
+    if todo:
+        futures = [client.submit(run_partition_task, stage.name, ctx, p, keys[p.id], pure=False,
+                                 retries=config.run.retries, key=f"{stage.name}-{p.id}-{keys[p.id][:10]}")
+                   for p in todo]
+        errors = []
+        for manifest in track(client, futures, stage.name, total_units=sum(p.units for p in todo),
+                              enabled=config.run.progress):
+            if "error" in manifest:
+                errors.append(manifest)
+                continue
+            done[manifest["partition"]] = manifest
+        if errors:
+            for f in futures:
+                f.cancel()
+            first = errors[0]
+            raise PipelineError(f"stage {stage.name}, partition {first['partition']}: {first['error']}"
+                                + (f" (and {len(errors) - 1} more partitions failed)" if len(errors) > 1 else ""))
+    ordered = {p.id: done[p.id] for p in parts}
+    report = stage.finalize(ctx, cfg, ordered)
+    _remove_stale(stage_dir, set(keys))
+    fingerprint = stable_hash({"base": base, "parts": {pid: m["outputs"] for pid, m in ordered.items()},
+                               "report": report.get("fingerprint", "")})
+    m_all = list(ordered.values())
+    summary = StageSummary(stage.name, len(todo), reused, sum(p.units for p in parts), _sum_counts(m_all),
+                           _quarantined(m_all), round(time.perf_counter() - t0, 3),
+                           round(sum(m.get("cpu_s", 0.0) for m in m_all if m["partition"] in {p.id for p in todo}), 3))
+    atomic_write_json(stage_manifest_path(ctx, stage.name), {
+        "stage": stage.name, "config": cfg.to_dict(), "config_hash": cfg.config_hash(),
+        "upstream": upstream, "base": base, "fingerprint": fingerprint, "partitions": keys,
+        "totals": summary.counts, "quarantined": summary.quarantined, "report": report,
+    })
+    return summary
+
+
+def _previous_manifest(ctx: BuildContext, stage: str) -> dict[str, Any] | None:
+    path = stage_manifest_path(ctx, stage)
+    if not path.exists():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError:
+        return None
+
+
+def _remove_stale(stage_dir: Path, current: set[str]) -> None:
+    """Delete partition manifests (and their outputs) of partitions that no longer exist."""
+    parts_dir = stage_dir / "_parts"
+    if not parts_dir.exists():
+        return
+    keep: set[str] = set()
+    stale: list[dict[str, Any]] = []
+    for path in sorted(parts_dir.glob("*.json")):
+        m = json.loads(path.read_text())
+        (keep.update(m.get("outputs", {})) if path.stem in current else stale.append(m))
+        if path.stem not in current:
+            path.unlink()
+    for m in stale:
+        for rel in m.get("outputs", {}):
+            if rel not in keep and (stage_dir / rel).exists():
+                (stage_dir / rel).unlink()
