@@ -140,3 +140,81 @@ def _remove_stale(stage_dir: Path, current: set[str]) -> None:
         for rel in m.get("outputs", {}):
             if rel not in keep and (stage_dir / rel).exists():
                 (stage_dir / rel).unlink()
+
+
+@dataclasses.dataclass
+class BuildResult:
+    ctx: BuildContext
+    summaries: list[StageSummary]
+    report: dict[str, Any]
+
+
+def selected_stages(stages: Iterable[str] | None) -> list[str]:
+    """The stages to run, in dependency order: the given ones (and what they need), or all available."""
+    from pipeline.stages import ORDER, available, get_stage
+
+    have = available()
+    if stages is None:
+        return have
+    wanted: set[str] = set()
+    todo = list(stages)
+    while todo:
+        name = todo.pop()
+        if name not in ORDER:
+            raise PipelineError(f"unknown stage {name!r}; known: {', '.join(ORDER)}")
+        if name not in have:
+            raise PipelineError(f"stage {name!r} is not available in this installation")
+        if name not in wanted:
+            wanted.add(name)
+            todo.extend(get_stage(name).deps)
+    return [s for s in ORDER if s in wanted]
+
+
+def build(config: BuildConfig, *, split: str, nuscenes: str | Path, version: str, text: str | Path | None,
+          out: str | Path, stages: Iterable[str] | None = None, client: Any = None) -> BuildResult:
+    """Run the build's stages in order on `client` (or a fresh cluster from `config.run`)."""
+    from pipeline.cluster import dask_client
+    from pipeline.stages import get_stage
+
+    if not Path(nuscenes).is_dir():
+        raise PipelineError(f"nuScenes dataroot not found: {nuscenes}")
+    if text is not None and not Path(text).is_dir():
+        raise PipelineError(f"text sources folder not found: {text}")
+    ctx = make_context(config, split=split, nuscenes=Path(nuscenes).resolve(), version=version,
+                       text=Path(text).resolve() if text else None, out=Path(out).resolve())
+    names = selected_stages(stages)
+    t0 = time.perf_counter()
+    summaries: list[StageSummary] = []
+    if client is None:
+        with dask_client(config.run.scheduler, config.run.workers) as own:
+            for name in names:
+                summaries.append(run_stage(own, get_stage(name), ctx, config))
+    else:
+        for name in names:
+            summaries.append(run_stage(client, get_stage(name), ctx, config))
+    report = {"split": split, "version": version, "stages": [s.to_dict() for s in summaries],
+              "wall_s": round(time.perf_counter() - t0, 3), "config_hash": config.config_hash()}
+    report.update(_build_outputs(ctx, config, summaries))
+    atomic_write_json(ctx.out_path / "build_summary.json", report)
+    return BuildResult(ctx, summaries, report)
+
+
+def _build_outputs(ctx: BuildContext, config: BuildConfig, summaries: list[StageSummary]) -> dict[str, Any]:
+    """Cards, croissant and build.json (pipeline.cards), when that module is installed."""
+    try:
+        from pipeline.cards import write_build_outputs
+    except ImportError:
+        log.info("pipeline.cards not available: no data card written")
+        return {}
+    return {"cards": write_build_outputs(ctx, config, summaries)}
+
+
+def summary_table(summaries: list[StageSummary]) -> str:
+    """The final per-stage table: partitions run/reused, records in/out/quarantined, wall and CPU time."""
+    head = f"{'stage':<8} {'run':>4} {'reused':>6} {'in':>8} {'out':>8} {'quar.':>6} {'wall s':>8} {'cpu s':>8}"
+    lines = [head, "-" * len(head)]
+    for s in summaries:
+        c = s.counts
+        lines.append(f"{s.stage:<8} {s.partitions_run:>4} {s.partitions_reused:>6} {c.get('in', s.units):>8} "
+                     f"{c.get('out', ''):>8} {s.quarantined:>6} {s.wall_s:>8.2f} {s.cpu_s:>8.2f}")
+    return "\n".join(lines)
