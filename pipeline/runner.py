@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import os
 import time
 from pathlib import Path
 from typing import Any, ClassVar
@@ -124,6 +125,7 @@ def run_partition_task(stage_name: str, ctx: BuildContext, part: Partition, key:
     config = stage.config_cls.from_dict(ctx.config_dict(stage_name))
     quarantine = Quarantine(stage_name, ctx.on_error)  # type: ignore[arg-type]
     t0, c0 = time.perf_counter(), time.process_time()
+    _fault_delay(stage_name)
     try:
         result = stage.run(ctx, config, part, quarantine)
     except DataError as err:
@@ -142,6 +144,16 @@ def run_partition_task(stage_name: str, ctx: BuildContext, part: Partition, key:
     }
     atomic_write_json(stage_dir / "_parts" / f"{part.id}.json", manifest)
     return manifest
+
+
+def _fault_delay(stage_name: str) -> None:
+    """Fault injection for the resilience tests: `PIPELINE_FAULT_DELAY=stage:seconds` (set in a worker's
+    environment) makes every task of that stage sleep first, so a test can kill the worker mid-task."""
+    spec = os.environ.get("PIPELINE_FAULT_DELAY", "")
+    for item in filter(None, spec.split(",")):
+        name, _, seconds = item.partition(":")
+        if name == stage_name:
+            time.sleep(float(seconds))
 
 
 def reusable(stage_dir: Path, part_id: str, key: str) -> dict[str, Any] | None:

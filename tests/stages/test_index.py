@@ -120,3 +120,20 @@ def test_rerun_skips_and_config_change_reruns(world, client, tmp_path):
     assert changed.summaries[0].partitions_run == 1
     parts = pq.read_table(changed.ctx.stage_dir("index") / "scenes.parquet").column("partition").to_pylist()
     assert len(set(parts)) == len(parts)
+
+
+def test_index_schemas_are_declared(tmp_path):
+    """schemas/index_*.json is the contract: it must equal the Arrow schema the writer uses."""
+    from pipeline.resources import load_schema
+    from pipeline.stages.index_tables import TABLES, schema_to_json
+
+    for name, schema in TABLES.items():
+        assert load_schema(f"index_{name}") == schema_to_json(schema, name), name
+
+
+def test_written_tables_follow_schema(real_index):
+    from pipeline.stages.index_tables import TABLES
+
+    for name, schema in TABLES.items():
+        table = pq.read_table(real_index.ctx.stage_dir("index") / f"{name}.parquet")
+        assert table.schema.equals(schema, check_metadata=False), name
