@@ -211,10 +211,18 @@ def _build_outputs(ctx: BuildContext, config: BuildConfig, summaries: list[Stage
 
 def summary_table(summaries: list[StageSummary]) -> str:
     """The final per-stage table: partitions run/reused, records in/out/quarantined, wall and CPU time."""
-    head = f"{'stage':<8} {'run':>4} {'reused':>6} {'in':>8} {'out':>8} {'quar.':>6} {'wall s':>8} {'cpu s':>8}"
+    head = (f"{'stage':<8} {'run':>4} {'reused':>6} {'in':>8} {'out':>8} {'quar.':>6} {'wall s':>8} {'cpu s':>8}"
+            "  other counts")
     lines = [head, "-" * len(head)]
+    shown = {"in", "out", "quarantined"}
     for s in summaries:
         c = s.counts
+        other = ", ".join(f"{k}={v}" for k, v in sorted(c.items()) if k not in shown and k in _SUMMARY_EXTRA)
         lines.append(f"{s.stage:<8} {s.partitions_run:>4} {s.partitions_reused:>6} {c.get('in', s.units):>8} "
-                     f"{c.get('out', ''):>8} {s.quarantined:>6} {s.wall_s:>8.2f} {s.cpu_s:>8.2f}")
+                     f"{c.get('out', ''):>8} {s.quarantined:>6} {s.wall_s:>8.2f} {s.cpu_s:>8.2f}  {other}")
     return "\n".join(lines)
+
+
+#: extra counts worth a glance in the summary table (units differ from in/out there)
+_SUMMARY_EXTRA = ("orphaned", "sweep_records", "scenes_without_can", "examples", "skipped", "frames",
+                  "pretrain_frames", "shards", "all_futures_valid")

@@ -22,6 +22,10 @@ def dask_client(scheduler: str | None = None, workers: int | None = None) -> Ite
     """
     from distributed import Client, LocalCluster
 
+    if not log.isEnabledFor(logging.DEBUG):
+        for name in ("distributed", "tornado"):
+            logging.getLogger(name).setLevel(logging.WARNING)
+
     if scheduler:
         try:
             client = Client(scheduler, timeout="30s")
