@@ -34,7 +34,7 @@ def client():
     """One embedded LocalCluster (2 single-threaded worker processes) shared by the tests."""
     from distributed import Client, LocalCluster
 
-    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
                            silence_logs=logging.WARNING)
     c = Client(cluster)
     yield c

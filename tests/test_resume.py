@@ -28,7 +28,7 @@ def test_two_builds_and_worker_counts_give_identical_shards(world, built, tmp_pa
     from distributed import Client, LocalCluster
     import logging
 
-    with LocalCluster(n_workers=1, threads_per_worker=1, dashboard_address=None, silence_logs=logging.WARNING) as lc, \
+    with LocalCluster(n_workers=1, threads_per_worker=1, dashboard_address=":0", silence_logs=logging.WARNING) as lc, \
             Client(lc) as one:
         single = run_build(world, tmp_path, one)
     assert shard_digests(Path(single.ctx.out)) == shard_digests(Path(built.ctx.out))

@@ -1,0 +1,264 @@
+"""Recipes: one per training stage, turning a decoded shard sample into model-ready sample dicts.
+
+| recipe   | set       | split | frames | text                                   | out per sample |
+|----------|-----------|-------|--------|----------------------------------------|----------------|
+| joint    | keyframes | train | 4      | assembled conversation (stage 3)       | 1              |
+| align    | keyframes | train | 1      | masked caption (stage 2-1)             | 0 or 7         |
+| refine   | keyframes | train | 1      | refinement conversation (stage 2-2)    | 1              |
+| pretrain | sweeps    | train | 1      | none (stage 1, 12 Hz)                  | 1              |
+| eval     | keyframes | val   | 4      | assembled conversation, in order       | 1              |
+| raw      | any       | train | -      | the decoded members as they are        | 1              |
+
+Images are uint8 (6, H, W, 3) RGB in HERMES camera order, never normalised. Points are each frame's
+own LiDAR frame, (N, 5) float32 x, y, z, intensity, ring; rays start at the origin and are recovered
+exactly from the points (depth = |p|, dir = p / depth), depth optionally scaled by 1/51.2.
+The sample dict contract is `schemas/loader_sample.json`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import importlib.util
+import logging
+import zlib
+from typing import Any, Callable, Mapping
+
+import numpy as np
+
+from pipeline.constants import CAMERAS
+from pipeline.errors import DataError, PipelineError
+
+log = logging.getLogger(__name__)
+
+HERMES_DEPTH_SCALE = 1.0 / 51.2
+CAPTION_QUESTION = "Can you provide a summary of the current driving scenario based on the input images?"
+
+
+@dataclasses.dataclass(frozen=True)
+class RecipeOptions:
+    """Loader options shared by every recipe (frozen, plain)."""
+
+    scale_depth: bool = False        # ray_depth (and ray_origin) multiplied by 1/51.2 (HERMES units)
+    points: bool = True              # include frames[k]["points"] (N, 5)
+    rays: bool = True                # include ray_origin / ray_dir / ray_depth
+    images: bool = True              # decode the six JPEGs
+    conversation: bool = True        # assemble text (needs pipeline.conversation)
+    mask_value: int = 0              # the align recipe's mask image (constant, camera-sized)
+    frames: int | None = None        # override the recipe's frame count (1 or 4)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "RecipeOptions":
+        return cls(**d)
+
+
+@dataclasses.dataclass(frozen=True)
+class Recipe:
+    name: str
+    set: str
+    split: str
+    frames: int
+    build: Callable[[dict[str, Any], RecipeOptions, int], list[dict[str, Any]]]
+    shuffle: bool = True             # False: the recipe always reads in order (eval)
+
+
+# --------------------------------------------------------------------------------------------- pieces
+def images_from_jpegs(jpegs: Mapping[str, bytes], token: str) -> np.ndarray:
+    """(6, H, W, 3) uint8 RGB in HERMES order; DataError naming the camera when one fails."""
+    import cv2
+
+    out = []
+    for cam in CAMERAS:
+        img = cv2.imdecode(np.frombuffer(jpegs[cam], np.uint8), cv2.IMREAD_COLOR)
+        if img is None:
+            raise DataError("camera JPEG does not decode", record=token, field=f"{cam.lower()}.jpg")
+        out.append(img[:, :, ::-1])
+    shapes = {im.shape for im in out}
+    if len(shapes) != 1:
+        raise DataError("camera images differ in size", record=token, detail=str(sorted(shapes)))
+    return np.ascontiguousarray(np.stack(out))
+
+
+def frame_from_lidar(lidar: Mapping[str, np.ndarray], slot: int, opts: RecipeOptions) -> dict[str, Any]:
+    """Points and rays of one frame slot (hold-last slots share their source frame's points)."""
+    f = int(lidar["frame_of_slot"][slot])
+    a, b = int(lidar["offsets"][f]), int(lidar["offsets"][f + 1])
+    xyz = np.asarray(lidar["xyz"][a:b], dtype=np.float32)
+    out: dict[str, Any] = {}
+    if opts.points:
+        feats = np.stack([lidar["intensity"][a:b], lidar["ring"][a:b]], axis=1).astype(np.float32)
+        out["points"] = np.concatenate([xyz, feats], axis=1)
+    if opts.rays:
+        depth = np.linalg.norm(xyz.astype(np.float64), axis=1)
+        safe = np.where(depth > 0, depth, 1.0)[:, None]
+        scale = HERMES_DEPTH_SCALE if opts.scale_depth else 1.0
+        out["ray_origin"] = np.zeros(3, dtype=np.float32)
+        out["ray_dir"] = (xyz / safe).astype(np.float32)
+        out["ray_depth"] = (depth * scale).astype(np.float32)
+    return out
+
+
+def keyframe_frames(d: dict[str, Any], n: int, opts: RecipeOptions) -> list[dict[str, Any]]:
+    meta, ego, lidar = d["meta"], d["ego"], d["lidar"]
+    frames = []
+    for k in range(n):
+        fr = {"valid": bool(ego["valid"][k]), "token": str(meta["frame_tokens"][k]),
+              "src": int(meta["frame_src"][k]), "timestamp": int(ego["timestamp"][k]),
+              "can_bus": np.asarray(ego["can_bus"][k], np.float64),
+              "lidar0_from_lidark": np.asarray(ego["lidar0_from_lidark"][k], np.float64),
+              "ego2global": np.asarray(ego["ego2global"][k], np.float64),
+              "lidar2ego": np.asarray(ego["lidar2ego"][k], np.float64)}
+        fr.update(frame_from_lidar(lidar, k, opts))
+        frames.append(fr)
+    return frames
+
+
+def sweep_frames(d: dict[str, Any], opts: RecipeOptions) -> list[dict[str, Any]]:
+    meta, calib = d["meta"], d["calib"]
+    fr = {"valid": True, "token": str(meta.get("lidar_sd_token", meta.get("token", d.get("__key__", "")))),
+          "src": 0, "timestamp": int(meta.get("timestamp", 0)), "can_bus": np.zeros(18, np.float64),
+          "lidar0_from_lidark": np.eye(4), "ego2global": np.asarray(calib["ego2global"], np.float64),
+          "lidar2ego": np.asarray(calib["lidar2ego"], np.float64)}
+    fr.update(frame_from_lidar(d["lidar"], 0, opts))
+    return [fr]
+
+
+def base_sample(d: dict[str, Any], opts: RecipeOptions) -> dict[str, Any]:
+    meta, calib = d["meta"], d["calib"]
+    token = str(meta.get("token", d.get("__key__", "")))
+    out: dict[str, Any] = {
+        "token": token, "scene_name": meta.get("scene_name"), "timestamp": meta.get("timestamp"),
+        "cams": list(CAMERAS),
+        "lidar2img": np.asarray(calib["lidar2img"], np.float64),
+        "lidar2cam": np.asarray(calib["lidar2cam"], np.float64),
+        "cam_intrinsic": np.asarray(calib["cam_intrinsic"], np.float64),
+        "lidar2ego": np.asarray(calib["lidar2ego"], np.float64),
+        "ego2global": np.asarray(calib["ego2global"], np.float64),
+    }
+    if opts.images:
+        out["images"] = images_from_jpegs(d["images"], token)
+    return out
+
+
+def plan_of(d: dict[str, Any]) -> dict[str, Any]:
+    p = d["plan"]
+    return {"waypoints": np.asarray(p["waypoints"], np.float64), "mask": np.asarray(p["mask"], bool),
+            "command": int(p["command"])}
+
+
+def text_seed(seed: int, token: str) -> int:
+    """Per-sample conversation seed: stable across processes (no Python hash randomisation)."""
+    return (int(seed) * 1_000_003 + zlib.crc32(token.encode())) & 0x7FFFFFFF
+
+
+def _conversation(name: str) -> Callable[..., Any]:
+    if importlib.util.find_spec("pipeline.conversation") is None:
+        raise PipelineError(f"this recipe needs pipeline.conversation.{name} (not installed); "
+                            "pass conversation=False to load without text")
+    return getattr(importlib.import_module("pipeline.conversation"), name)
+
+
+def _records(d: dict[str, Any]) -> list[Any]:
+    """text.json records as `TextRecord`s (what pipeline.conversation consumes)."""
+    from pipeline.sources.records import TextRecord
+
+    out = []
+    for i, r in enumerate(d.get("text", {}).get("records", [])):
+        try:
+            out.append(TextRecord.from_dict(r))
+        except (KeyError, TypeError, ValueError) as err:
+            raise DataError("bad text record", record=str(d["meta"].get("token")), field=f"text.json:records[{i}]",
+                            detail=f"{type(err).__name__}: {err}") from None
+    return out
+
+
+def caption_turns(masked: Mapping[str, Any]) -> list[dict[str, str]]:
+    """The align example's two turns (via pipeline.conversation.caption_example when present)."""
+    if importlib.util.find_spec("pipeline.conversation") is not None:
+        module = importlib.import_module("pipeline.conversation")
+        if hasattr(module, "caption_example"):
+            return list(module.caption_example(dict(masked), None))
+    question = masked.get("question") or CAPTION_QUESTION
+    return [{"from": "human", "value": "<image>\n" + question}, {"from": "gpt", "value": masked["answer"]}]
+
+
+# --------------------------------------------------------------------------------------------- recipes
+def joint(d: dict[str, Any], opts: RecipeOptions, seed: int) -> list[dict[str, Any]]:
+    out = base_sample(d, opts)
+    out["frames"] = keyframe_frames(d, opts.frames or 4, opts)
+    out["plan"] = plan_of(d)
+    out["all_futures_valid"] = bool(d["meta"].get("all_futures_valid", False))
+    out["can_available"] = bool(d["meta"].get("can_available", False))
+    if opts.conversation:
+        out["conversation"] = _conversation("assemble_conversation")(_records(d), seed=text_seed(seed, out["token"]))
+    return [out]
+
+
+def eval_(d: dict[str, Any], opts: RecipeOptions, seed: int) -> list[dict[str, Any]]:
+    return joint(d, opts, seed)
+
+
+def refine(d: dict[str, Any], opts: RecipeOptions, seed: int) -> list[dict[str, Any]]:
+    out = base_sample(d, opts)
+    out["frames"] = keyframe_frames(d, opts.frames or 1, opts)
+    out["plan"] = plan_of(d)
+    if opts.conversation:
+        out["conversation"] = _conversation("refine_conversation")(_records(d), seed=text_seed(seed, out["token"]))
+    return [out]
+
+
+def align(d: dict[str, Any], opts: RecipeOptions, seed: int) -> list[dict[str, Any]]:
+    """Each captioned keyframe -> its masked variants (masked_cam -1..5; image k = the mask image)."""
+    variants = list(d.get("text", {}).get("masked", []))
+    if not variants:
+        return []
+    base = base_sample(d, opts)
+    base["frames"] = keyframe_frames(d, opts.frames or 1, opts)
+    out = []
+    for v in variants:
+        k = int(v["masked_cam"])
+        if not -1 <= k < len(CAMERAS):
+            raise DataError("masked_cam outside -1..5", record=base["token"], field="text.json:masked",
+                            detail=str(k))
+        sample = dict(base)
+        if opts.images and k >= 0:
+            images = base["images"].copy()
+            images[k] = opts.mask_value
+            sample["images"] = images
+        sample["masked_cam"] = k
+        sample["caption_views"] = list(v.get("views", []))
+        sample["conversation"] = caption_turns(v)
+        out.append(sample)
+    return out
+
+
+def pretrain(d: dict[str, Any], opts: RecipeOptions, seed: int) -> list[dict[str, Any]]:
+    out = base_sample(d, opts)
+    out["frames"] = sweep_frames(d, opts)
+    return [out]
+
+
+def raw(d: dict[str, Any], opts: RecipeOptions, seed: int) -> list[dict[str, Any]]:
+    out = {k: v for k, v in d.items() if not k.startswith("__")}
+    out["token"] = str(d["meta"].get("token", d.get("__key__", "")))
+    return [out]
+
+
+RECIPES: dict[str, Recipe] = {
+    "joint": Recipe("joint", "keyframes", "train", 4, joint),
+    "align": Recipe("align", "keyframes", "train", 1, align),
+    "refine": Recipe("refine", "keyframes", "train", 1, refine),
+    "pretrain": Recipe("pretrain", "sweeps", "train", 1, pretrain),
+    "eval": Recipe("eval", "keyframes", "val", 4, eval_, shuffle=False),
+    "raw": Recipe("raw", "keyframes", "train", 0, raw),
+}
+
+
+def get_recipe(name: str) -> Recipe:
+    try:
+        return RECIPES[name]
+    except KeyError:
+        raise PipelineError(f"unknown recipe {name!r}; known: {', '.join(RECIPES)}") from None
