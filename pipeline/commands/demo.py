@@ -60,11 +60,12 @@ def _verify(split_dir: Path) -> None:
     from pipeline.shards.verify import verify
 
     report = verify(split_dir)
-    print(f"verify: {report.summary()}")
+    status = "OK" if report.ok else f"FAILED ({len(report.problems)} problems)"
+    print(f"verify {status}: {len(report.set_dirs)} shard sets, {report.shards} shards, {report.samples} samples")
     if not report.ok:
         from pipeline.errors import PipelineError
 
-        raise PipelineError(f"verify failed: {report.summary()}")
+        raise PipelineError(f"verify failed: {report.problems[0]}")
 
 
 def _load_batch(split_dir: Path) -> None:
@@ -86,10 +87,10 @@ def _load_batch(split_dir: Path) -> None:
 
 
 def _inspect(split_dir: Path, png: Path) -> None:
-    from pipeline.shards.inspect import inspect_sample
+    from pipeline.shards.inspect import inspect
 
-    path = inspect_sample(split_dir / "keyframes", key=None, out=png)
-    print(f"inspect: drew one sample -> {path}")
+    shard, key = inspect(split_dir / "keyframes", png)
+    print(f"inspect: drew sample {key} of {shard} -> {png}")
 
 
 def _print_tree(split_dir: Path) -> None:
