@@ -46,6 +46,7 @@ def test_worker_killed_mid_task_build_completes_identically(world, built, real_c
         except BaseException as err:  # surfaced by the assertion below
             result["error"] = err
 
+    pids = client.run(os.getpid)  # {worker address: pid}
     thread = threading.Thread(target=run)
     thread.start()
     killed = None
@@ -53,7 +54,7 @@ def test_worker_killed_mid_task_build_completes_identically(world, built, real_c
     while killed is None and time.time() < deadline and thread.is_alive():
         for addr, keys in client.processing().items():
             if any(str(k).startswith("targets-") for k in keys):
-                pid = client.scheduler_info()["workers"][addr]["pid"]
+                pid = pids[addr]
                 os.kill(pid, signal.SIGKILL)
                 killed = (addr, sorted(map(str, keys)))
                 break
