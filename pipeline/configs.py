@@ -76,6 +76,7 @@ class ShardsConfig(Config):
     max_samples_per_shard: int = 64
     max_bytes_per_shard: int = 256 * 1024 * 1024
     assignment_seed: int = 0                     # fixed, recorded assignment of samples to shards
+    mix_partitions: int = 8                      # a shard mixes the scenes of up to this many scene partitions
     image_size: tuple[int, ...] | None = None    # (W, H): re-encode JPEGs with opencv; None = original bytes
     jpeg_quality: int = 90
     sets: tuple[str, ...] = ("keyframes", "sweeps")

@@ -51,11 +51,8 @@ class ShardsStage(Stage):
         parts: list[Partition] = []
         for set_name in active_sets(ctx, config):
             plan = plan_keyframes(ctx, config) if set_name == "keyframes" else plan_sweeps(ctx, config)
-            tokens = [p[0] for p in plan]
-            sizes = [p[2] for p in plan]
             pid_of = {p[0]: p[1] for p in plan}
-            cut = assign_shards(tokens, sizes, seed=config.assignment_seed,
-                                max_samples=config.max_samples_per_shard, max_bytes=config.max_bytes_per_shard)
+            cut = mixed_shards(plan, config)
             for i, shard in enumerate(cut):
                 name = shard_name(set_name, i)
                 payload = {"set": set_name, "shard": name, "samples": [[t, pid_of[t]] for t in shard]}
@@ -180,6 +177,28 @@ def _image_bytes(total: int, config: ShardsConfig, src: tuple[int, int] | None) 
         ratio = (config.image_size[0] * config.image_size[1]) / max(1, src[0] * src[1])
         return int(total * ratio)
     return int(total)
+
+
+def mixed_shards(plan: list[tuple[str, str, int]], config: ShardsConfig) -> list[list[str]]:
+    """Cut the plan into shards that mix scenes, each drawing from at most `mix_partitions` scene partitions.
+
+    Scene partitions (sorted ids) are grouped into blocks of `config.mix_partitions`; within a block the
+    samples are permuted (seed = (assignment_seed, block)) and cut by count and bytes. A shard task thus
+    reads a bounded number of upstream partitions whatever the split size, while still mixing
+    `mix_partitions * scenes_per_partition` scenes.
+    """
+    pids = sorted({p[1] for p in plan})
+    block_of = {pid: i // max(1, config.mix_partitions) for i, pid in enumerate(pids)}
+    blocks: dict[int, list[tuple[str, str, int]]] = {}
+    for item in plan:
+        blocks.setdefault(block_of[item[1]], []).append(item)
+    shards: list[list[str]] = []
+    for b in sorted(blocks):
+        items = blocks[b]
+        seed = config.assignment_seed if b == 0 else int(stable_hash([config.assignment_seed, b]), 16) % (2 ** 63)
+        shards += assign_shards([t for t, _, _ in items], [n for _, _, n in items], seed=seed,
+                                max_samples=config.max_samples_per_shard, max_bytes=config.max_bytes_per_shard)
+    return shards
 
 
 def plan_keyframes(ctx: BuildContext, config: ShardsConfig) -> list[tuple[str, str, int]]:

@@ -189,3 +189,19 @@ def test_sweep_sample_matches_pretrain_frame(built):
     np.testing.assert_array_equal(s["lidar"]["xyz"], TargetsReader(ctx, pid).points(frame["lidar_sd_token"])[0])
     assert s["lidar"]["frame_of_slot"].tolist() == [0]
     assert s["images"]["CAM_FRONT"] == (Path(ctx.nuscenes) / frame["cams"][0]["path"]).read_bytes()
+
+
+def test_mixed_shards_bound_partitions_per_shard_and_cover_every_sample():
+    from pipeline.configs import ShardsConfig
+    from pipeline.stages.shards import mixed_shards
+
+    plan = [(f"tok{p:02d}{i:03d}", f"p{p:04d}", 1000) for p in range(20) for i in range(30)]
+    config = ShardsConfig(max_samples_per_shard=16, mix_partitions=4)
+    shards = mixed_shards(plan, config)
+    pid_of = {t: pid for t, pid, _ in plan}
+    flat = [t for s in shards for t in s]
+    assert sorted(flat) == sorted(t for t, _, _ in plan)
+    assert all(len({pid_of[t] for t in s}) <= 4 for s in shards)
+    assert max(len({pid_of[t] for t in s}) for s in shards) > 1
+    assert mixed_shards(plan, config) == shards
+    assert mixed_shards(plan, config.replace(assignment_seed=1)) != shards
