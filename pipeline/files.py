@@ -13,6 +13,8 @@ from contextlib import contextmanager
 from pipeline.errors import DataError
 
 CHUNK = 1 << 20
+_UMASK = os.umask(0)
+os.umask(_UMASK)
 
 
 @contextmanager
@@ -30,6 +32,7 @@ def atomic_path(path: Path | str) -> Iterator[Path]:
         yield tmp_path
         with open(tmp_path, "rb+") as f:
             os.fsync(f.fileno())
+        os.chmod(tmp_path, 0o666 & ~_UMASK)   # mkstemp makes 0600; final files get the usual mode
         os.replace(tmp_path, path)
         _fsync_dir(path.parent)
     finally:

@@ -33,3 +33,10 @@ def test_resolve_inside_refuses_escapes(tmp_path):
     os.symlink("/etc/passwd", root / "samples" / "link.jpg")
     with pytest.raises(DataError, match="escapes the dataroot"):
         resolve_inside(root, "samples/link.jpg", table="sample_data", record="tok", field="filename")
+
+
+def test_atomic_files_get_normal_permissions(tmp_path):
+    atomic_write_bytes(tmp_path / "f", b"x")
+    umask = os.umask(0)
+    os.umask(umask)
+    assert (tmp_path / "f").stat().st_mode & 0o777 == 0o666 & ~umask
