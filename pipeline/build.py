@@ -171,8 +171,13 @@ def selected_stages(stages: Iterable[str] | None) -> list[str]:
 
 
 def build(config: BuildConfig, *, split: str, nuscenes: str | Path, version: str, text: str | Path | None,
-          out: str | Path, stages: Iterable[str] | None = None, client: Any = None) -> BuildResult:
-    """Run the build's stages in order on `client` (or a fresh cluster from `config.run`)."""
+          out: str | Path, stages: Iterable[str] | None = None, client: Any = None,
+          tokenizer: str | Path | None = None, image_tokens: int = 2025) -> BuildResult:
+    """Run the build's stages in order on `client` (or a fresh cluster from `config.run`).
+
+    With `tokenizer` (a local tokenizer folder) the stage-3 conversations' token lengths are measured
+    (with `image_tokens` per image) and go into build_summary.json and the data card.
+    """
     from pipeline.cluster import dask_client
     from pipeline.stages import get_stage
 
@@ -194,19 +199,26 @@ def build(config: BuildConfig, *, split: str, nuscenes: str | Path, version: str
             summaries.append(run_stage(client, get_stage(name), ctx, config))
     report = {"split": split, "version": version, "stages": [s.to_dict() for s in summaries],
               "wall_s": round(time.perf_counter() - t0, 3), "config_hash": config.config_hash()}
-    report.update(_build_outputs(ctx, config, summaries))
+    token_stats = None
+    if tokenizer is not None and "text" in names:
+        from pipeline.tokens import build_token_stats
+
+        token_stats = build_token_stats(ctx, tokenizer, image_tokens=image_tokens)
+        report["tokens"] = {k: v for k, v in token_stats.items() if k != "lengths"}
+    report.update(_build_outputs(ctx, config, summaries, token_stats))
     atomic_write_json(ctx.out_path / "build_summary.json", report)
     return BuildResult(ctx, summaries, report)
 
 
-def _build_outputs(ctx: BuildContext, config: BuildConfig, summaries: list[StageSummary]) -> dict[str, Any]:
+def _build_outputs(ctx: BuildContext, config: BuildConfig, summaries: list[StageSummary],
+                   token_stats: dict[str, Any] | None = None) -> dict[str, Any]:
     """Cards, croissant and build.json (pipeline.cards), when that module is installed."""
     try:
         from pipeline.cards import write_build_outputs
     except ImportError:
         log.info("pipeline.cards not available: no data card written")
         return {}
-    return {"cards": write_build_outputs(ctx, config, summaries)}
+    return {"cards": write_build_outputs(ctx, config, summaries, tokenizer_stats=token_stats)}
 
 
 def summary_table(summaries: list[StageSummary]) -> str:

@@ -12,16 +12,19 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any, Iterable, Iterator, Sequence
 
 import numpy as np
 
 from pipeline.errors import PipelineError
+from pipeline.runner import BuildContext
 
 log = logging.getLogger(__name__)
 
 IMAGE_TOKENS: dict[str, int] = {"hermes_pp": 2025, "hermes_v1": 2500}
 MAX_LENGTHS: tuple[int, ...] = (4096, 8192)
+#: which conversations to count: stage 3 joint, stage 2-2 refine, stage 2-1 masked captions
+RECIPES: tuple[str, ...] = ("stage3", "refine", "caption")
 IMG_START, IMG_END, IMG_CONTEXT = "<img>", "</img>", "<IMG_CONTEXT>"
 #: InternVL2's default system message of the internlm2-chat template.
 INTERNVL_SYSTEM = ("你是由上海人工智能实验室联合商汤科技开发的书生多模态大模型，英文名叫InternVL, "
@@ -80,3 +83,40 @@ def token_report(tokenizer: Any, conversations: Iterable[Sequence[dict[str, str]
     report = {"image_tokens": image_tokens, **length_stats(lengths, max_lengths)}
     log.info("tokens: %s", report)
     return report
+
+
+def conversations(ctx: BuildContext, recipe: str, seed: int) -> Iterator[list[dict[str, str]]]:
+    from pipeline.conversation import assemble_conversation, caption_example, keyframe_seed, refine_conversation
+    from pipeline.stages.augment import load_masked
+    from pipeline.stages.text import load_text
+
+    for pid in partition_ids(ctx, recipe):
+        if recipe == "caption":
+            for token, examples in sorted(load_masked(ctx, pid).items()):
+                for ex in examples:
+                    yield caption_example(ex, keyframe_seed(seed, f"{token}:{ex['masked_cam']}"))
+            continue
+        for token, records in sorted(load_text(ctx, pid).items()):
+            fn = assemble_conversation if recipe == "stage3" else refine_conversation
+            yield fn(records, seed=keyframe_seed(seed, token))
+
+
+def partition_ids(ctx: BuildContext, recipe: str) -> list[str]:
+    if recipe == "caption":
+        base = ctx.stage_dir("augment")
+        ids = {p.stem for p in base.glob("*.jsonl")}
+    else:
+        base = ctx.stage_dir("text")
+        ids = {p.stem for p in base.glob("*/*.jsonl")}
+    if not base.is_dir():
+        raise PipelineError(f"{base} not found: build the split first (pipeline build ... --out {ctx.out_path.parent})")
+    return sorted(ids)
+
+
+def build_token_stats(ctx: BuildContext, tokenizer_path: Path | str, *, image_tokens: int = 2025,
+                      seed: int = 0) -> dict[str, Any]:
+    """Token statistics of a built split's stage-3 conversations, with the lengths (for the data card)."""
+    tokenizer = load_tokenizer(tokenizer_path)
+    lengths = [count_tokens(tokenizer, c, image_tokens=image_tokens) for c in conversations(ctx, "stage3", seed)]
+    return {"image_tokens": image_tokens, "recipe": "stage3", "seed": seed, **length_stats(lengths),
+            "lengths": lengths}

@@ -88,3 +88,21 @@ def test_stage3_conversation_length_grows_with_records(tokenizer_dir):
     a = count_tokens(tok, assemble_conversation(few, seed=0))
     b = count_tokens(tok, assemble_conversation(many, seed=0))
     assert b > a > 2025
+
+
+def test_build_with_tokenizer_puts_lengths_in_summary_and_card(tokenizer_dir, world, client, tmp_path):
+    from tests.conftest import run_build
+
+    result = run_build(world, tmp_path, client, stages=None)
+    assert "tokens" not in result.report
+    from pipeline.build import build
+    from pipeline.configs import BuildConfig
+
+    config = BuildConfig().merged({"run": {"progress": False}})
+    again = build(config, split="mini_train", nuscenes=world["dataroot"], version=world["version"],
+                  text=world["text"], out=tmp_path, client=client, tokenizer=tokenizer_dir, image_tokens=2500)
+    tokens = again.report["tokens"]
+    n_keyframes = again.summaries[0].counts["out"]
+    assert tokens["n"] == n_keyframes and tokens["image_tokens"] == 2500 and tokens["min"] > 2500
+    card = (again.ctx.out_path / "keyframes" / "README.md").read_text()
+    assert "token" in card.lower() and str(tokens["max"]) in card

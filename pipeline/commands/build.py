@@ -37,7 +37,10 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, type=Path, help="output folder; the split is written to OUT/SPLIT/")
     p.add_argument("--stages", default=None, help="comma-separated stages to run (with their dependencies)")
     p.add_argument("--image-size", default=None, metavar="WxH", help="re-encode camera JPEGs to this size")
-    p.add_argument("--tokenizer", type=Path, default=None, help="local tokenizer folder for token statistics")
+    p.add_argument("--tokenizer", type=Path, default=None,
+                   help="local tokenizer folder: measure the conversations' token lengths (nothing is downloaded)")
+    p.add_argument("--image-tokens", type=int, default=2025,
+                   help="IMG_CONTEXT tokens per image for --tokenizer (2025 HERMES++, 2500 HERMES v1)")
     add_common_run_options(p)
     return p
 
@@ -91,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
     config = config_from_args(args)
     stages = args.stages.split(",") if args.stages else None
     result = build(config, split=args.split, nuscenes=args.nuscenes, version=args.version, text=args.text,
-                   out=args.out, stages=stages)
+                   out=args.out, stages=stages, tokenizer=args.tokenizer, image_tokens=args.image_tokens)
     print(summary_table(result.summaries))
     print(f"wrote {result.ctx.out}")
     return 0

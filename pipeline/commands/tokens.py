@@ -5,12 +5,11 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 from pipeline.errors import PipelineError
 from pipeline.runner import BuildContext
-
-RECIPES = ("stage3", "refine", "caption")
+from pipeline.tokens import RECIPES, conversations
 
 
 def add_parser(sub: Any) -> argparse.ArgumentParser:
@@ -31,34 +30,6 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="assembly seed (per keyframe: derived from it and the token)")
     p.add_argument("--json", type=Path, default=None, help="also write the report to this file")
     return p
-
-
-def conversations(ctx: BuildContext, recipe: str, seed: int) -> Iterator[list[dict[str, str]]]:
-    from pipeline.conversation import assemble_conversation, caption_example, keyframe_seed, refine_conversation
-    from pipeline.stages.augment import load_masked
-    from pipeline.stages.text import load_text
-
-    for pid in partition_ids(ctx, recipe):
-        if recipe == "caption":
-            for token, examples in sorted(load_masked(ctx, pid).items()):
-                for ex in examples:
-                    yield caption_example(ex, keyframe_seed(seed, f"{token}:{ex['masked_cam']}"))
-            continue
-        for token, records in sorted(load_text(ctx, pid).items()):
-            fn = assemble_conversation if recipe == "stage3" else refine_conversation
-            yield fn(records, seed=keyframe_seed(seed, token))
-
-
-def partition_ids(ctx: BuildContext, recipe: str) -> list[str]:
-    if recipe == "caption":
-        base = ctx.stage_dir("augment")
-        ids = {p.stem for p in base.glob("*.jsonl")}
-    else:
-        base = ctx.stage_dir("text")
-        ids = {p.stem for p in base.glob("*/*.jsonl")}
-    if not base.is_dir():
-        raise PipelineError(f"{base} not found: build the split first (pipeline build ... --out {ctx.out_path.parent})")
-    return sorted(ids)
 
 
 def run(args: argparse.Namespace) -> int:
