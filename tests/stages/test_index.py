@@ -137,3 +137,21 @@ def test_written_tables_follow_schema(real_index):
     for name, schema in TABLES.items():
         table = pq.read_table(real_index.ctx.stage_dir("index") / f"{name}.parquet")
         assert table.schema.equals(schema, check_metadata=False), name
+
+
+def test_trainval_world_splits_train_and_val(client, tmp_path):
+    """A v1.0-trainval world (tables only): train and val select their own scenes, by the devkit's lists."""
+    from nuscenes.utils.splits import create_splits_scenes
+
+    from pipeline.synthetic import generate
+
+    w = generate(tmp_path / "w", version="v1.0-trainval", scenes=4, keyframes=3, blobs=False, text=False)
+    splits = create_splits_scenes()
+    seen = {}
+    for split in ("train", "val"):
+        result = run_build(w, tmp_path / "out", client, stages=["index"], split=split)
+        rows = pq.read_table(result.ctx.stage_dir("index") / "keyframes.parquet").to_pylist()
+        seen[split] = {r["scene_name"] for r in rows}
+        assert seen[split] and seen[split] <= set(splits[split])
+        assert len(rows) == 3 * len(seen[split])
+    assert seen["train"] | seen["val"] == set(w["scenes"])
