@@ -14,29 +14,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.build import make_context
-from pipeline.configs import BuildConfig
-from pipeline.errors import DataError, Quarantine
-from pipeline.stages import get_stage
+from pipeline.errors import DataError
 from pipeline.stages.poses import load_poses
 from pipeline.stages.targets import TargetsReader
+from tests.inline import run_stages
 
 SAMPLE = "ca9a282c9e77460f8360f564131a8af5"
 LIDAR_SD = "9d9bf11fb0e144c8b446d54a8a00184f"
-
-
-def run_stages(dataroot: Path, out: Path, names: list[str], overrides: dict | None = None,
-               on_error: str = "quarantine"):
-    """Run stages in-process (no dask): returns (ctx, {stage: [(PartResult, Quarantine)]})."""
-    cfg = BuildConfig().merged(overrides or {})
-    ctx = make_context(cfg, split="mini_train", nuscenes=dataroot, version="v1.0-mini", text=None, out=out)
-    results: dict[str, list] = {}
-    for name in names:
-        stage, c = get_stage(name), cfg.stage(name)
-        for part in stage.partitions(ctx, c):
-            q = Quarantine(name, on_error)
-            results.setdefault(name, []).append((stage.run(ctx, c, part, q), q))
-    return ctx, results
 
 
 @pytest.fixture

@@ -16,7 +16,7 @@ def test_deterministic_and_seed_sensitive(tmp_path):
     write_minimal_tables(tmp_path / "nus", "v1.0-mini", scenes=2, keyframes=3)
     a = write_text_sources(tmp_path / "nus", "v1.0-mini", tmp_path / "a", 1)
     b = write_text_sources(tmp_path / "nus", "v1.0-mini", tmp_path / "b", 1)
-    c = write_text_sources(tmp_path / "nus", "v1.0-mini", tmp_path / "c", 2)
+    write_text_sources(tmp_path / "nus", "v1.0-mini", tmp_path / "c", 2)
     assert a == b and _digest(tmp_path / "a") == _digest(tmp_path / "b")
     assert _digest(tmp_path / "a") != _digest(tmp_path / "c")
 

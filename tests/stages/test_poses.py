@@ -14,29 +14,14 @@ import numpy as np
 import pytest
 
 from pipeline import geometry as geo
-from pipeline.build import make_context
-from pipeline.configs import BuildConfig, PosesConfig
+from pipeline.configs import PosesConfig
 from pipeline.constants import CAMERAS
 from pipeline.errors import Quarantine
 from pipeline.schema import validate_json
-from pipeline.stages import get_stage
 from pipeline.stages.poses import keyframe_poses, load_poses, poses_for_rows
+from tests.inline import run_stages
 
 REAL_SAMPLE = "ca9a282c9e77460f8360f564131a8af5"
-
-
-def run_stages(dataroot: Path, out: Path, names: list[str], overrides: dict | None = None,
-               on_error: str = "quarantine", split: str = "mini_train"):
-    """Run stages in-process (no dask): returns (ctx, {stage: [(PartResult, Quarantine)]})."""
-    cfg = BuildConfig().merged(overrides or {})
-    ctx = make_context(cfg, split=split, nuscenes=dataroot, version="v1.0-mini", text=None, out=out)
-    results: dict[str, list] = {}
-    for name in names:
-        stage, c = get_stage(name), cfg.stage(name)
-        for part in stage.partitions(ctx, c):
-            q = Quarantine(name, on_error)
-            results.setdefault(name, []).append((stage.run(ctx, c, part, q), q))
-    return ctx, results
 
 
 def rel_err(a: np.ndarray, b: np.ndarray) -> float:

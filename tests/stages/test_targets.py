@@ -10,28 +10,12 @@ import numpy as np
 import pytest
 
 from pipeline import geometry as geo
-from pipeline.build import make_context
-from pipeline.configs import PAPER_ROI, BuildConfig
-from pipeline.errors import Quarantine
+from pipeline.configs import PAPER_ROI
 from pipeline.schema import load as load_schema, validate_json
-from pipeline.stages import get_stage
 from pipeline.stages.targets import TargetsReader
+from tests.inline import run_stages
 
 REAL_SAMPLE = "ca9a282c9e77460f8360f564131a8af5"
-
-
-def run_stages(dataroot: Path, out: Path, names: list[str], overrides: dict | None = None,
-               on_error: str = "quarantine", split: str = "mini_train"):
-    """Run stages in-process (no dask): returns (ctx, {stage: [(PartResult, Quarantine)]})."""
-    cfg = BuildConfig().merged(overrides or {})
-    ctx = make_context(cfg, split=split, nuscenes=dataroot, version="v1.0-mini", text=None, out=out)
-    results: dict[str, list] = {}
-    for name in names:
-        stage, c = get_stage(name), cfg.stage(name)
-        for part in stage.partitions(ctx, c):
-            q = Quarantine(name, on_error)
-            results.setdefault(name, []).append((stage.run(ctx, c, part, q), q))
-    return ctx, results
 
 
 def devkit_lidar(dataroot: Path, sample_token: str):
