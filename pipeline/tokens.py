@@ -107,7 +107,7 @@ def partition_ids(ctx: BuildContext, recipe: str) -> list[str]:
         ids = {p.stem for p in base.glob("*.jsonl")}
     else:
         base = ctx.stage_dir("text")
-        ids = {p.stem for p in base.glob("*/*.jsonl")}
+        ids = {p.stem for p in base.glob("*/*.jsonl") if not p.stem.startswith("_")}
     if not base.is_dir():
         raise PipelineError(f"{base} not found: build the split first (pipeline build ... --out {ctx.out_path.parent})")
     return sorted(ids)

@@ -10,7 +10,8 @@ token of the dataroot), writes the joined records as JSON lines per scene partit
 Accounting per source: `read` = `joined` + `quarantined` + `orphaned`, where `read` counts records
 yielded plus quarantine entries (a bad file or keyframe is one entry), `orphaned` counts valid
 records whose token is not a keyframe of the split (`orphaned_unknown`: of those, tokens not in
-the dataroot at all). Orphans are normal (a train build sees the val records) and never stop a build.
+the dataroot at all). Orphans are normal (a train build sees the val records) and never stop a build;
+each is listed in `text/<source>/_orphans.jsonl` (token, kind, position, file, in_dataroot).
 """
 
 from __future__ import annotations
@@ -93,21 +94,28 @@ class TextStage(Stage):
             kwargs["image_paths"] = {t: kf["cams"] for t, kf in keyframes.items()}
         by_part: dict[str, list[TextRecord]] = defaultdict(list)
         counts = {"yielded": 0, "joined": 0, "orphaned": 0, "orphaned_unknown": 0}
+        orphans: list[dict[str, Any]] = []
         for rec in reader(source)(source_root(ctx, source), quarantine, **kwargs):
             counts["yielded"] += 1
             kf = keyframes.get(rec.sample_token)
             if kf is None:
                 counts["orphaned"] += 1
                 counts["orphaned_unknown"] += rec.sample_token not in in_dataroot
+                orphans.append({"sample_token": rec.sample_token, "kind": rec.kind, "position": rec.position,
+                                "file": rec.file, "in_dataroot": rec.sample_token in in_dataroot})
                 continue
             counts["joined"] += 1
             by_part[kf["partition"]].append(rec)
-        return self._write(ctx, source, by_part, counts, len(quarantine.records))
+        return self._write(ctx, source, by_part, counts, len(quarantine.records), orphans)
 
     def _write(self, ctx: BuildContext, source: str, by_part: dict[str, list[TextRecord]], counts: dict[str, int],
-               n_quarantined: int) -> PartResult:
+               n_quarantined: int, orphans: list[dict[str, Any]]) -> PartResult:
         out_dir = ctx.stage_dir(self.name) / source
         outputs: dict[str, dict[str, Any]] = {}
+        orphan_path = out_dir / "_orphans.jsonl"   # listed, never silently dropped
+        atomic_write_bytes(orphan_path, "".join(json.dumps(o, sort_keys=True) + "\n" for o in orphans).encode())
+        rel, entry = output_entry(ctx.stage_dir(self.name), orphan_path)
+        outputs[rel] = entry
         covered: set[str] = set()
         for pid in sorted(by_part):
             path = out_dir / f"{pid}.jsonl"

@@ -57,6 +57,12 @@ def test_orphans_are_the_records_of_the_scene_outside_the_split(joined):
     n_other_qa = sum(1 for line in json.loads((tw["text"] / "nuscenes_qa/NuScenes_train_questions.json").read_text())
                      ["questions"] if line["sample_token"] in other)
     assert report["sources"]["nuscenes_qa"]["orphaned"] == n_other_qa + 1      # + the token not in the dataset
+    listed = [json.loads(line) for line in
+              (tw["ctx"].stage_dir("text") / "nuscenes_qa" / "_orphans.jsonl").read_text().splitlines()]
+    assert len(listed) == n_other_qa + 1
+    assert sum(1 for o in listed if not o["in_dataroot"]) == 1
+    assert {o["sample_token"] for o in listed if o["in_dataroot"]} <= other
+    assert all(o["file"] and o["kind"] == "qa" for o in listed)
 
 
 def test_quarantine_file_names_file_and_reason(joined):
