@@ -22,6 +22,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
 from pathlib import Path
 from typing import Any, Iterator
 
@@ -33,6 +34,8 @@ log = logging.getLogger(__name__)
 
 QUAT_TOL = 1e-3
 CAN_FIELDS = ("pos", "orientation", "vel", "accel", "rotation_rate")
+#: Tables whose timestamps the pipeline reads (checked for float seconds table-wide at load).
+TIMESTAMP_TABLES = ("sample", "sample_data")
 
 
 def split_scene_names(version: str, split: str) -> list[str]:
@@ -52,7 +55,12 @@ def split_scene_names(version: str, split: str) -> list[str]:
 
 
 def load_nuscenes(version: str, dataroot: str | Path) -> Any:
-    """`NuScenes(version, dataroot)` with table problems turned into errors that name the table."""
+    """`NuScenes(version, dataroot)`, with every table problem turned into a `DataError` naming the file,
+    table, record and field: missing table files, invalid JSON, records without a token, duplicate tokens,
+    references to tokens that do not exist, a table whose timestamps are all non-integer (float seconds).
+
+    These are whole-dataset problems (no unit can be set aside), so they stop the build in both modes.
+    """
     from nuscenes.nuscenes import NuScenes
 
     root = Path(dataroot)
@@ -65,25 +73,120 @@ def load_nuscenes(version: str, dataroot: str | Path) -> Any:
             raise DataError("nuScenes table file missing", file=path, table=name)
     try:
         nusc = NuScenes(version=version, dataroot=str(root), verbose=False)
-    except KeyError as err:
-        raise DataError("a record refers to a token that does not exist", detail=f"token {err.args[0]!r}",
+    except (KeyError, AssertionError, ValueError, TypeError, IndexError, AttributeError, UnicodeDecodeError) as err:
+        # The devkit's own message names no table: find the first problem ourselves, from the raw files.
+        check_tables(read_raw_tables(table_dir), table_dir)
+        raise DataError("the devkit could not load the tables", detail=f"{type(err).__name__}: {err}",
                         file=table_dir) from None
-    except json.JSONDecodeError as err:
-        raise DataError("table is not valid JSON", detail=str(err), file=table_dir) from None
-    for name in NUSCENES_TABLES:
-        table = getattr(nusc, name)
-        index = nusc._token2ind[name]
-        if len(index) != len(table):
-            seen: set[str] = set()
-            dup = next(r["token"] for r in table if r["token"] in seen or seen.add(r["token"]))
-            raise DataError("duplicate token in table", file=table_dir / f"{name}.json", table=name,
-                            record=dup, field="token")
+    check_tables({name: getattr(nusc, name) for name in NUSCENES_TABLES}, table_dir)
     return nusc
 
 
+def read_raw_tables(table_dir: Path) -> dict[str, list[dict[str, Any]]]:
+    """The table files as parsed JSON (only used to diagnose a table set the devkit refused)."""
+    out = {}
+    for name in NUSCENES_TABLES:
+        path = table_dir / f"{name}.json"
+        try:
+            data = json.loads(path.read_bytes())
+        except (json.JSONDecodeError, UnicodeDecodeError) as err:
+            raise DataError("table is not valid JSON", detail=str(err), file=path, table=name) from None
+        if not isinstance(data, list) or not all(isinstance(r, dict) for r in data):
+            raise DataError("table must be a JSON list of objects", file=path, table=name)
+        out[name] = data
+    return out
+
+
+def ref_table(field: str, table: str) -> str | None:
+    """The table a field refers to (`sample_token` -> sample, `next` -> the same table), else None."""
+    if field in ("prev", "next"):
+        return table
+    base = field[:-len("_tokens")] if field.endswith("_tokens") else field[:-len("_token")] if field.endswith("_token") else None
+    if base is None:
+        return None
+    return {"first_sample": "sample", "last_sample": "sample", "first_annotation": "sample_annotation",
+            "last_annotation": "sample_annotation"}.get(base, base)
+
+
+def check_tables(tables: dict[str, list[dict[str, Any]]], table_dir: Path) -> None:
+    """Tokens present and unique, every reference resolvable, timestamps not float seconds table-wide."""
+    index: dict[str, set[str]] = {}
+    for name, records in tables.items():
+        if not isinstance(records, list):
+            raise DataError("table must be a JSON list of objects", file=table_dir / f"{name}.json", table=name)
+        index[name] = _unique_tokens(name, records, table_dir / f"{name}.json")
+    for name, records in tables.items():
+        _check_refs(name, records, index, table_dir / f"{name}.json")
+    for name in TIMESTAMP_TABLES:
+        _check_timestamp_units(name, tables.get(name, []), table_dir / f"{name}.json")
+
+
+def _unique_tokens(name: str, records: list[dict[str, Any]], path: Path) -> set[str]:
+    tokens = [r.get("token") if isinstance(r, dict) else None for r in records]
+    for i, token in enumerate(tokens):
+        if not isinstance(token, str) or not token:
+            raise DataError("record has no token", file=path, table=name, record=f"#{i}", field="token")
+    seen = set(tokens)
+    if len(seen) == len(tokens):
+        return seen
+    seen = set()
+    for i, token in enumerate(tokens):
+        if token in seen:
+            raise DataError("duplicate token in table", detail=f"second occurrence at record #{i}", file=path,
+                            table=name, record=token, field="token")
+        seen.add(token)
+    return seen
+
+
+def _check_refs(name: str, records: list[dict[str, Any]], index: dict[str, set[str]], path: Path) -> None:
+    """Every reference field resolves (set differences first: ~1 s for trainval's 1.2 M annotations)."""
+    fields = sorted(f for f in set().union(*map(dict.keys, records)) if ref_table(f, name) in index)
+    for field in fields:
+        known = index[ref_table(field, name)]  # type: ignore[index]
+        allowed = {""} if field in ("prev", "next") else set()
+        try:
+            if field.endswith("_tokens"):
+                values = {v for r in records for v in (r.get(field) or ())}
+            else:
+                values = {r[field] for r in records if field in r}
+            if not (values - known - allowed):
+                continue
+        except TypeError:           # an unhashable value: the record loop below names it
+            pass
+        _first_bad_ref(name, records, field, known, allowed, path)
+
+
+def _first_bad_ref(name: str, records: list[dict[str, Any]], field: str, known: set[str], allowed: set[str],
+                   path: Path) -> None:
+    target = ref_table(field, name)
+    for r in records:
+        if field not in r:
+            continue
+        values = r[field] if field.endswith("_tokens") and isinstance(r[field], list) else [r[field]]
+        for v in values:
+            if not isinstance(v, str) or (v not in known and v not in allowed):
+                raise DataError("a record refers to a token that does not exist",
+                                detail=f"{v!r} is not a token of table {target}", file=path, table=name,
+                                record=r["token"], field=field)
+
+
+def _check_timestamp_units(name: str, records: list[dict[str, Any]], path: Path) -> None:
+    """A table whose timestamps are ALL non-integers was written in float seconds: a whole-table error
+    (one bad record is a per-keyframe problem, found when that record is read)."""
+    stamps = [r.get("timestamp") for r in records]
+    if stamps and not any(_is_int(t) for t in stamps):
+        raise DataError("timestamps are not integer microseconds", detail=f"every record (e.g. {stamps[0]!r}; "
+                        f"float seconds?)", file=path, table=name, record=records[0].get("token"), field="timestamp")
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
 def _int_timestamp(value: Any, table: str, token: str, field: str = "timestamp") -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise DataError("timestamp is not integer microseconds", detail=repr(value), table=table,
+    if not _is_int(value):
+        hint = " (float seconds?)" if isinstance(value, float) and abs(value) < 1e11 else ""
+        raise DataError("timestamp is not integer microseconds", detail=f"{value!r}{hint}", table=table,
                         record=token, field=field)
     return value
 
@@ -91,7 +194,7 @@ def _int_timestamp(value: Any, table: str, token: str, field: str = "timestamp")
 def _unit_quat(q: Any, table: str, token: str, field: str = "rotation") -> list[float]:
     if not isinstance(q, (list, tuple)) or len(q) != 4:
         raise DataError("quaternion must have 4 components", detail=repr(q), table=table, record=token, field=field)
-    vals = [float(v) for v in q]
+    vals = _floats(q, table, token, field)
     norm = math.sqrt(sum(v * v for v in vals))
     if not all(math.isfinite(v) for v in vals) or abs(norm - 1.0) > QUAT_TOL:
         raise DataError("quaternion is not a unit quaternion", detail=f"norm {norm:.6g}", table=table,
@@ -99,8 +202,16 @@ def _unit_quat(q: Any, table: str, token: str, field: str = "rotation") -> list[
     return vals
 
 
+def _floats(values: Any, table: str, token: str, field: str) -> list[float]:
+    try:
+        return [float(x) for x in values]
+    except (TypeError, ValueError):
+        raise DataError("not a list of numbers", detail=repr(values)[:80], table=table, record=token,
+                        field=field) from None
+
+
 def _vec3(v: Any, table: str, token: str, field: str) -> list[float]:
-    if not isinstance(v, (list, tuple)) or len(v) != 3 or not all(math.isfinite(float(x)) for x in v):
+    if not isinstance(v, (list, tuple)) or len(v) != 3 or not all(math.isfinite(x) for x in _floats(v, table, token, field)):
         raise DataError("translation must be 3 finite numbers", detail=repr(v), table=table, record=token, field=field)
     return [float(x) for x in v]
 
@@ -110,7 +221,7 @@ def sd_record(nusc: Any, sd_token: str, dataroot: Path) -> dict[str, Any]:
     sd = nusc.get("sample_data", sd_token)
     cs = nusc.get("calibrated_sensor", sd["calibrated_sensor_token"])
     ep = nusc.get("ego_pose", sd["ego_pose_token"])
-    path = resolve_inside(dataroot, sd["filename"], table="sample_data", record=sd_token, field="filename")
+    path = _blob_path(dataroot, sd["filename"], sd_token)
     intrinsic = cs.get("camera_intrinsic") or []
     flat = [float(x) for row in intrinsic for x in row]
     if intrinsic and len(flat) != 9:
@@ -134,24 +245,41 @@ def sd_record(nusc: Any, sd_token: str, dataroot: Path) -> dict[str, Any]:
     }
 
 
+def _blob_path(dataroot: Path, relpath: Any, sd_token: str) -> Path:
+    """`resolve_inside`, saying so when the escape is a symlink (the table's path itself looks fine)."""
+    try:
+        return resolve_inside(dataroot, relpath, table="sample_data", record=sd_token, field="filename")
+    except DataError as err:
+        link = Path(dataroot) / relpath if isinstance(relpath, str) and relpath else None
+        if link is not None and link.is_symlink():
+            raise DataError(err.reason, detail=f"{relpath} is a symlink to {os.readlink(link)}", table="sample_data",
+                            record=sd_token, field="filename") from None
+        raise
+
+
 def scene_sample_tokens(nusc: Any, scene: dict[str, Any]) -> list[str]:
-    """The scene's keyframes along `next`, checking the chain (no loops, no jumps to another scene)."""
+    """The scene's keyframes along `next`, checking the chain (no loops, no jumps to another scene).
+
+    The errors name the record whose `next` field is wrong (the scene's `first_sample_token` for the first).
+    """
     tokens: list[str] = []
     seen: set[str] = set()
     token = scene["first_sample_token"]
     while token:
+        where = {"table": "sample", "record": tokens[-1], "field": "next"} if tokens else \
+            {"table": "scene", "record": scene["token"], "field": "first_sample_token"}
         if token in seen:
-            raise DataError("sample next-chain loops", table="sample", record=token, field="next",
-                            detail=f"scene {scene['name']}")
+            raise DataError("sample next-chain loops", detail=f"scene {scene['name']}: back to {token}", **where)
         seen.add(token)
         try:
             sample = nusc.get("sample", token)
         except KeyError:
-            raise DataError("sample next-chain points to a missing sample", table="sample",
-                            record=tokens[-1] if tokens else scene["token"], field="next") from None
+            raise DataError("sample next-chain points to a missing sample", detail=f"scene {scene['name']}: {token}",
+                            **where) from None
         if sample["scene_token"] != scene["token"]:
-            raise DataError("sample next-chain jumps to another scene", table="sample", record=token,
-                            field="next", detail=f"scene {scene['name']}")
+            other = next((s["name"] for s in nusc.scene if s["token"] == sample["scene_token"]), sample["scene_token"])
+            raise DataError("sample next-chain jumps to another scene",
+                            detail=f"scene {scene['name']}: {token} is in {other}", **where)
         tokens.append(token)
         token = sample["next"]
     return tokens

@@ -72,7 +72,8 @@ class PartResult:
 
     counts: dict[str, Any]
     outputs: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict)  # relpath -> {size, sha256}
-    quarantine: dict[str, dict[str, int]] = dataclasses.field(default_factory=dict)
+    #: per-source, per-reason counts of quarantined UNITS; None = count the quarantine records
+    quarantine: dict[str, dict[str, int]] | None = None
 
 
 class Stage:
@@ -139,7 +140,7 @@ def run_partition_task(stage_name: str, ctx: BuildContext, part: Partition, key:
     manifest = {
         "stage": stage_name, "partition": part.id, "key": key, "units": part.units,
         "counts": result.counts, "outputs": result.outputs,
-        "quarantine": result.quarantine or quarantine.counts(),
+        "quarantine": result.quarantine if result.quarantine is not None else quarantine.counts(),
         "wall_s": round(time.perf_counter() - t0, 4), "cpu_s": round(time.process_time() - c0, 4),
     }
     atomic_write_json(stage_dir / "_parts" / f"{part.id}.json", manifest)

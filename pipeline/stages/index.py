@@ -81,6 +81,9 @@ class IndexStage(Stage):
             counts["scenes_without_can"] += 0 if srow["can_available"] else 1
         counts["out"] = len(keyframes)
         counts["sweep_records"] = len(sweeps)
+        by_kind = _records_by_kind(quarantine)
+        counts["sweeps_quarantined"] = by_kind.get("sweep", 0) + by_kind.get("sweep_chain", 0)
+        counts["can_files_quarantined"] = by_kind.get("can_bus", 0)
         split_tokens = {r["sample_token"] for r in keyframes}
         samples_all = sorted(({"sample_token": s["token"], "scene_name": scene_of_sample.get(s["scene_token"], ""),
                                "in_split": s["token"] in split_tokens} for s in nusc.sample),
@@ -93,15 +96,16 @@ class IndexStage(Stage):
             write_table(rows, schema, path)
             rel, entry = output_entry(out_dir, path)
             outputs[rel] = entry
-        return PartResult(counts=counts, outputs=outputs)
+        return PartResult(counts=counts, outputs=outputs, quarantine=keyframe_reasons(quarantine))
 
     def _scene(self, nusc: Any, root: Path, scene: dict[str, Any], pid: str, config: IndexConfig,
                quarantine: Quarantine, members: list[str]) -> tuple[list[dict[str, Any]] | None, list[dict[str, Any]], dict[str, Any]]:
-        """Rows of one scene; a broken chain quarantines the whole scene (unit = scene name)."""
+        """Rows of one scene; a broken chain quarantines every sample of the scene (one record each)."""
         try:
             tokens = nu.scene_sample_tokens(nusc, scene)
         except DataError as err:
-            quarantine.handle(err, f"scene:{scene['name']}")
+            for token in members or [f"scene:{scene['name']}"]:
+                quarantine.handle(err, token)
             return None, [], {}
         log_rec = nusc.get("log", scene["log_token"])
         can_msgs, can_reason = self._can(root, scene["name"], quarantine)
@@ -120,7 +124,7 @@ class IndexStage(Stage):
                                             record=token, field="next", detail=f"scene {scene['name']}"), token)
         for i, r in enumerate(rows):
             r["frame_idx"] = i
-        sw = self._sweeps(nusc, root, tokens, scene["name"], pid, quarantine) if rows else []
+        sw = self._sweeps(nusc, root, rows[0], scene["name"], pid, quarantine) if rows else []
         srow = {"scene_token": scene["token"], "scene_name": scene["name"], "partition": pid,
                 "nbr_samples": int(scene["nbr_samples"]), "n_keyframes": len(rows),
                 "can_available": can_msgs is not None, "can_reason": can_reason, "quarantined": n_bad}
@@ -167,13 +171,19 @@ class IndexStage(Stage):
         }
 
     @staticmethod
-    def _sweeps(nusc: Any, root: Path, tokens: list[str], scene_name: str, pid: str,
+    def _sweeps(nusc: Any, root: Path, first: dict[str, Any], scene_name: str, pid: str,
                 quarantine: Quarantine) -> list[dict[str, Any]]:
-        first = nusc.get("sample", tokens[0])
-        chans = nu.sample_channels(first)
+        """Every sample_data of the 7 channels, walked from the scene's first GOOD keyframe row (the first
+        sample may be the one quarantined); a bad record quarantines that sweep only (unit `sweep:<sd>`)."""
+        chans = {LIDAR: first["lidar"]["sd_token"], **{c["channel"]: c["sd_token"] for c in first["cams"]}}
         rows = []
         for channel in sorted(chans):
-            for sd_token in nu.channel_chain(nusc, chans[channel]):
+            try:
+                chain = nu.channel_chain(nusc, chans[channel])
+            except DataError as err:
+                quarantine.handle(err, f"sweep_chain:{scene_name}:{channel}")
+                continue
+            for sd_token in chain:
                 try:
                     rec = nu.sd_record(nusc, sd_token, root)
                 except DataError as err:
@@ -194,6 +204,29 @@ class IndexStage(Stage):
                         counts["scenes_in_split"])
         return {"scenes_in_split": counts["scenes_in_split"], "scenes_present": counts["scenes_present"],
                 "keyframes": counts["out"], "partial_split": counts["scenes_present"] < counts["scenes_in_split"]}
+
+
+def _unit_kind(unit: str) -> str:
+    """'keyframe' for a sample token, else the unit's prefix (`sweep`, `sweep_chain`, `can_bus`, `scene`)."""
+    return unit.split(":", 1)[0] if ":" in unit else "keyframe"
+
+
+def _records_by_kind(quarantine: Quarantine) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for r in quarantine.records:
+        out[_unit_kind(r.unit)] = out.get(_unit_kind(r.unit), 0) + 1
+    return out
+
+
+def keyframe_reasons(quarantine: Quarantine) -> dict[str, dict[str, int]]:
+    """{'nuscenes': {reason: keyframes}}: the stage's unit is the keyframe, so the manifest's per-reason
+    counts add up to `counts["quarantined"]`; sweep and CAN records are counted apart (and all are listed in
+    `_quarantine/all.jsonl`)."""
+    reasons: dict[str, int] = {}
+    for r in quarantine.records:
+        if _unit_kind(r.unit) == "keyframe":
+            reasons[r.reason] = reasons.get(r.reason, 0) + 1
+    return {"nuscenes": dict(sorted(reasons.items()))}  # never empty: the runner falls back to all records
 
 
 def _lidar_struct(rec: dict[str, Any]) -> dict[str, Any]:
