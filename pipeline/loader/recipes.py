@@ -35,6 +35,11 @@ HERMES_DEPTH_SCALE = 1.0 / 51.2
 CAPTION_QUESTION = "Can you provide a summary of the current driving scenario based on the input images?"
 
 
+#: image_reduce -> the opencv decode flag (JPEG DCT scaling is exact for these factors)
+REDUCE_FLAGS: dict[int, str] = {1: "IMREAD_COLOR", 2: "IMREAD_REDUCED_COLOR_2", 4: "IMREAD_REDUCED_COLOR_4",
+                                8: "IMREAD_REDUCED_COLOR_8"}
+
+
 @dataclasses.dataclass(frozen=True)
 class RecipeOptions:
     """Loader options shared by every recipe (frozen, plain)."""
@@ -46,6 +51,11 @@ class RecipeOptions:
     conversation: bool = True        # assemble text (needs pipeline.conversation)
     mask_value: int = 0              # the align recipe's mask image (constant, camera-sized)
     frames: int | None = None        # override the recipe's frame count (1 or 4)
+    image_reduce: int = 1            # 1, 2, 4 or 8: decode at 1/k size with JPEG DCT scaling (intrinsics scaled)
+
+    def __post_init__(self) -> None:
+        if self.image_reduce not in REDUCE_FLAGS:
+            raise ValueError(f"image_reduce must be one of {sorted(REDUCE_FLAGS)}, got {self.image_reduce}")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -66,13 +76,15 @@ class Recipe:
 
 
 # --------------------------------------------------------------------------------------------- pieces
-def images_from_jpegs(jpegs: Mapping[str, bytes], token: str) -> np.ndarray:
-    """(6, H, W, 3) uint8 RGB in HERMES order; DataError naming the camera when one fails."""
+def images_from_jpegs(jpegs: Mapping[str, bytes], token: str, reduce: int = 1) -> np.ndarray:
+    """(6, H, W, 3) uint8 RGB in HERMES order (H, W divided by `reduce` with JPEG DCT scaling);
+    DataError naming the camera when one fails."""
     import cv2
 
+    flag = getattr(cv2, REDUCE_FLAGS[reduce])
     out = []
     for cam in CAMERAS:
-        img = cv2.imdecode(np.frombuffer(jpegs[cam], np.uint8), cv2.IMREAD_COLOR)
+        img = cv2.imdecode(np.frombuffer(jpegs[cam], np.uint8), flag)
         if img is None:
             raise DataError("camera JPEG does not decode", record=token, field=f"{cam.lower()}.jpg")
         out.append(img[:, :, ::-1])
@@ -139,8 +151,20 @@ def base_sample(d: dict[str, Any], opts: RecipeOptions) -> dict[str, Any]:
         "ego2global": np.asarray(calib["ego2global"], np.float64),
     }
     if opts.images:
-        out["images"] = images_from_jpegs(d["images"], token)
+        out["images"] = images_from_jpegs(d["images"], token, opts.image_reduce)
+    if opts.image_reduce != 1:
+        out["cam_intrinsic"], out["lidar2img"] = reduced_calibration(out["cam_intrinsic"], out["lidar2cam"],
+                                                                     opts.image_reduce)
     return out
+
+
+def reduced_calibration(cam_intrinsic: np.ndarray, lidar2cam: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Intrinsics (6, 3, 3) and lidar2img (6, 4, 4) for images decoded at 1/k size (pixel u' = u / k)."""
+    scale = np.diag([1.0 / k, 1.0 / k, 1.0])
+    K = scale @ cam_intrinsic
+    pad = np.tile(np.eye(4), (K.shape[0], 1, 1))
+    pad[:, :3, :3] = K
+    return K, pad @ lidar2cam
 
 
 def plan_of(d: dict[str, Any]) -> dict[str, Any]:
