@@ -11,8 +11,26 @@ from typing import Any
 from pipeline.errors import PipelineError
 
 
+#: package-data packages and the top-level folders they are built from (pyproject's package-dir)
+SOURCE_FOLDERS: dict[str, str] = {
+    "pipeline.schemas": "schemas", "pipeline.jobs": "jobs", "pipeline.jobs.clusters": "jobs/clusters",
+    "pipeline.data_cards": "data_cards", "pipeline.data_cards.sources": "data_cards/sources",
+    "pipeline.data_cards.templates": "data_cards/templates",
+}
+
+
 def _folder(package: str) -> Path:
-    return Path(str(resources.files(package)))
+    """The folder of a package-data package: installed (importlib.resources), or, when `pipeline` is
+    imported from a source checkout (e.g. pytest run in the repository), the top-level folder."""
+    try:
+        return Path(str(resources.files(package)))
+    except ModuleNotFoundError:
+        import pipeline
+
+        source = Path(pipeline.__file__).resolve().parents[1] / SOURCE_FOLDERS[package]
+        if not source.is_dir():
+            raise PipelineError(f"package data {package} not found (neither installed nor at {source})") from None
+        return source
 
 
 def schema_path(name: str) -> Path:
