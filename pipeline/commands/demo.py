@@ -78,12 +78,13 @@ def _load_batch(split_dir: Path) -> None:
         if len(batch) == 4:
             break
     b = collate(batch)
-    pts = [f["points"].shape[0] for f in batch[0]["frames"]]
-    print(f"loader: batch of {len(batch)} joint samples; images {tuple(batch[0]['images'].shape)}, points per frame "
-          f"{pts}, conversation turns {len(batch[0]['conversation'])}; collated keys: {', '.join(sorted(b))}")
+    first = batch[0]
+    frames = ", ".join(f"{f['points'].shape[0]} pts{'' if f['valid'] else ' (hold-last)'}" for f in first["frames"])
+    print(f"loader: batch of {len(batch)} joint samples; images {tuple(first['images'].shape)}; frames 0..+3 s: "
+          f"{frames}; conversation turns {len(first['conversation'])}; collated {len(b)} keys")
     align = ShardDataset(split_dir, recipe="align")
-    first = next(iter(align))
-    print(f"loader: align sample masked_cam={first['masked_cam']}")
+    variants = [s["masked_cam"] for _, s in zip(range(7), align)]
+    print(f"loader: align variants of the first keyframe: masked_cam {variants}")
 
 
 def _inspect(split_dir: Path, png: Path) -> None:
