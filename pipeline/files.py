@@ -9,6 +9,7 @@ import tempfile
 from pathlib import Path
 from typing import Any, Iterator
 from contextlib import contextmanager
+from functools import lru_cache
 
 from pipeline.errors import DataError
 
@@ -82,17 +83,35 @@ def resolve_inside(root: Path | str, relpath: str, *, table: str | None = None,
     """Resolve `relpath` (from a table) under `root`; refuse anything that escapes it.
 
     Absolute paths, `..` components and symlinks that lead outside the (resolved) root are errors
-    naming the table, record and field.
+    naming the table, record and field. Directories are resolved once per process (cached), so a
+    path costs one `lstat` of its last component (a symlink there is followed and checked).
     """
-    root_resolved = Path(root).resolve()
+    where = {"table": table, "record": record, "field": field}
     if not isinstance(relpath, str) or not relpath:
-        raise DataError("empty or non-string path", table=table, record=record, field=field)
+        raise DataError("empty or non-string path", **where)
     if os.path.isabs(relpath):
-        raise DataError("absolute path in table", detail=relpath, table=table, record=record, field=field)
-    candidate = (root_resolved / relpath).resolve()
-    try:
-        candidate.relative_to(root_resolved)
-    except ValueError:
-        raise DataError("path escapes the dataroot", detail=relpath, table=table, record=record,
-                        field=field) from None
-    return candidate
+        raise DataError("absolute path in table", detail=relpath, **where)
+    root_real = _real_dir(os.fspath(root))
+    parent, name = os.path.split(os.path.normpath(relpath))
+    if name in ("", ".", ".."):
+        raise DataError("path escapes the dataroot", detail=relpath, **where)
+    parent_real = _real_dir(os.path.join(root_real, parent)) if parent else root_real
+    candidate = os.path.join(parent_real, name)
+    if os.path.islink(candidate):
+        target = os.path.realpath(candidate)
+        if not _inside(root_real, target):
+            raise DataError("path escapes the dataroot", detail=f"{relpath} is a symlink to {target}",
+                            **where) from None
+        candidate = target
+    if not _inside(root_real, candidate):
+        raise DataError("path escapes the dataroot", detail=relpath, **where)
+    return Path(candidate)
+
+
+@lru_cache(maxsize=65536)
+def _real_dir(path: str) -> str:
+    return os.path.realpath(path)
+
+
+def _inside(root_real: str, path: str) -> bool:
+    return path == root_real or path.startswith(root_real.rstrip(os.sep) + os.sep)

@@ -22,12 +22,11 @@ from __future__ import annotations
 import json
 import logging
 import math
-import os
 from pathlib import Path
 from typing import Any, Iterator
 
-from pipeline.constants import CAMERAS, CHANNELS, LIDAR, NUSCENES_TABLES
-from pipeline.errors import DataError, PipelineError, Quarantine
+from pipeline.constants import CHANNELS, NUSCENES_TABLES
+from pipeline.errors import DataError, PipelineError
 from pipeline.files import resolve_inside
 
 log = logging.getLogger(__name__)
@@ -246,15 +245,8 @@ def sd_record(nusc: Any, sd_token: str, dataroot: Path) -> dict[str, Any]:
 
 
 def _blob_path(dataroot: Path, relpath: Any, sd_token: str) -> Path:
-    """`resolve_inside`, saying so when the escape is a symlink (the table's path itself looks fine)."""
-    try:
-        return resolve_inside(dataroot, relpath, table="sample_data", record=sd_token, field="filename")
-    except DataError as err:
-        link = Path(dataroot) / relpath if isinstance(relpath, str) and relpath else None
-        if link is not None and link.is_symlink():
-            raise DataError(err.reason, detail=f"{relpath} is a symlink to {os.readlink(link)}", table="sample_data",
-                            record=sd_token, field="filename") from None
-        raise
+    """A sample_data file path, confined to the dataroot (`resolve_inside` names a symlink escape)."""
+    return resolve_inside(dataroot, relpath, table="sample_data", record=sd_token, field="filename")
 
 
 def scene_sample_tokens(nusc: Any, scene: dict[str, Any]) -> list[str]:

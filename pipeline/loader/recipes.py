@@ -78,20 +78,24 @@ class Recipe:
 # --------------------------------------------------------------------------------------------- pieces
 def images_from_jpegs(jpegs: Mapping[str, bytes], token: str, reduce: int = 1) -> np.ndarray:
     """(6, H, W, 3) uint8 RGB in HERMES order (H, W divided by `reduce` with JPEG DCT scaling);
-    DataError naming the camera when one fails."""
+    DataError naming the camera when one fails. Each image is converted BGR->RGB straight into its
+    slot of one preallocated array (no strided copies)."""
     import cv2
 
     flag = getattr(cv2, REDUCE_FLAGS[reduce])
-    out = []
-    for cam in CAMERAS:
+    out: np.ndarray | None = None
+    for k, cam in enumerate(CAMERAS):
         img = cv2.imdecode(np.frombuffer(jpegs[cam], np.uint8), flag)
         if img is None:
             raise DataError("camera JPEG does not decode", record=token, field=f"{cam.lower()}.jpg")
-        out.append(img[:, :, ::-1])
-    shapes = {im.shape for im in out}
-    if len(shapes) != 1:
-        raise DataError("camera images differ in size", record=token, detail=str(sorted(shapes)))
-    return np.ascontiguousarray(np.stack(out))
+        if out is None:
+            out = np.empty((len(CAMERAS), *img.shape), np.uint8)
+        elif img.shape != out.shape[1:]:
+            raise DataError("camera images differ in size", record=token, field=f"{cam.lower()}.jpg",
+                            detail=f"{img.shape[1]}x{img.shape[0]} vs {out.shape[2]}x{out.shape[1]}")
+        cv2.cvtColor(img, cv2.COLOR_BGR2RGB, dst=out[k])
+    assert out is not None
+    return out
 
 
 def frame_from_lidar(lidar: Mapping[str, np.ndarray], slot: int, opts: RecipeOptions) -> dict[str, Any]:
