@@ -47,13 +47,16 @@ class Options:
     realistic: bool
     blobs: bool
 
+    # Realistic sweeps match the real keyframe's make-up (shared/real: 34,688 points, of which 8,526 are
+    # ego-body returns removed by the ego box and 2,424 fall outside the ROI; 23,738 kept): ~26k world
+    # returns plus ~8.5k ego-body returns.
     @property
     def lidar_points(self) -> int:
-        return 34000 if self.realistic else 8000
+        return 26000 if self.realistic else 8000
 
     @property
     def ego_returns(self) -> int:
-        return 400 if self.realistic else 40
+        return 8500 if self.realistic else 40
 
 
 def scene_names(version: str, n: int | None) -> list[str]:

@@ -41,8 +41,12 @@ def test_realistic_mode_full_size_jpegs_and_dense_sweeps(tmp_path):
         assert 100_000 <= p.stat().st_size <= 220_000, (p.name, p.stat().st_size)
         assert cv2.imread(str(p)).shape == (900, 1600, 3)
     (lidar,) = (root / "samples" / "LIDAR_TOP").glob("*.pcd.bin")
-    n = len(np.fromfile(lidar, dtype=np.float32)) // 5
-    assert 30_000 <= n <= 40_000
+    pts = np.fromfile(lidar, dtype=np.float32).reshape(-1, 5)
+    assert 30_000 <= len(pts) <= 40_000
+    # like the real keyframe (8,526 of 34,688): about a quarter are ego-body returns inside the ego box
+    x, y = pts[:, 0], pts[:, 1]
+    ego = (np.abs(x) <= 0.8) & (y >= -1.5) & (y <= 2.5)
+    assert 0.2 <= ego.mean() <= 0.3
 
 
 def test_fixture_cli_writes_and_prints(tmp_path, capsys):
