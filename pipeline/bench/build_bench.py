@@ -38,13 +38,12 @@ WARM_MODULES = ("nuscenes.nuscenes", "pipeline.nusc", "pipeline.build", "pipelin
 
 def split_of(world: dict[str, Any]) -> str:
     """The devkit split holding most of the world's scenes (the generator names scenes like nuScenes)."""
-    from nuscenes.utils.splits import create_splits_scenes
+    from pipeline.nusc import split_scene_names
 
     names = set(world.get("scenes") or [])
-    mini = world.get("version") == "v1.0-mini"
-    candidates = ("mini_train", "mini_val") if mini else ("train", "val")
-    splits = create_splits_scenes()
-    return max(candidates, key=lambda s: len(names & set(splits[s])))
+    version = world.get("version", "v1.0-mini")
+    candidates = ("mini_train", "mini_val") if version == "v1.0-mini" else ("train", "val")
+    return max(candidates, key=lambda s: len(names & set(split_scene_names(version, s))))
 
 
 def _warm(modules: tuple[str, ...]) -> list[str]:

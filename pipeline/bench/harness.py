@@ -57,12 +57,11 @@ class BenchOptions:
 def world_request(train_scenes: int) -> tuple[str, int]:
     """(version, scenes to generate) so that the world holds `train_scenes` scenes of one train split
     (the generator alternates train and val scene names)."""
-    from nuscenes.utils.splits import create_splits_scenes
-
+    from pipeline.nusc import split_scene_names
     from pipeline.synthetic.generate import scene_names
 
     version = "v1.0-mini" if train_scenes <= 8 else "v1.0-trainval"
-    train = set(create_splits_scenes()["mini_train" if version == "v1.0-mini" else "train"])
+    train = set(split_scene_names(version, "mini_train" if version == "v1.0-mini" else "train"))
     n = train_scenes
     while sum(s in train for s in scene_names(version, n)) < train_scenes:
         n += 1

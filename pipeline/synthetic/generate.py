@@ -61,17 +61,14 @@ class Options:
 
 def scene_names(version: str, n: int | None) -> list[str]:
     """Real scene names, alternating the version's train and val lists."""
-    from nuscenes.utils.splits import create_splits_scenes
+    from pipeline.nusc import split_scene_names   # the devkit's split lists (nusc.py is its only importer)
 
-    splits = create_splits_scenes()
-    if version == "v1.0-mini":
-        train, val = splits["mini_train"], splits["mini_val"]
-    elif version == "v1.0-trainval":
-        train, val = splits["train"], splits["val"]
-    elif version == "v1.0-test":
-        train, val = splits["test"], []
-    else:
+    pairs = {"v1.0-mini": ("mini_train", "mini_val"), "v1.0-trainval": ("train", "val"), "v1.0-test": ("test", None)}
+    if version not in pairs:
         raise PipelineError(f"unknown version {version!r}; choose one of {VERSIONS}")
+    first, second = pairs[version]
+    train = split_scene_names(version, first)
+    val = split_scene_names(version, second) if second else []
     order: list[str] = []
     for i in range(max(len(train), len(val))):
         order += ([train[i]] if i < len(train) else []) + ([val[i]] if i < len(val) else [])
