@@ -180,9 +180,12 @@ def growth_section(opts: BenchOptions, full: dict[str, Any]) -> dict[str, Any]:
     t_ratio = ratio(full["median"]["wall_s"], half["median"]["wall_s"])
     cpu_ratio = ratio(full["median"]["cpu_s"], half["median"]["cpu_s"])
     norm = round(t_ratio * 2 / kf_ratio, 3) if t_ratio and kf_ratio else None
+    rss_full = (full.get("worker_rss") or {}).get("peak_mib")
+    rss_half = (half.get("worker_rss") or {}).get("peak_mib")
     return {"half": {k: half[k] for k in ("median", "keyframes", "stages")}, "keyframes_ratio": kf_ratio,
             "time_ratio": t_ratio, "cpu_ratio": cpu_ratio, "time_ratio_per_2x_keyframes": norm,
-            "world_generate_s": world["generate_s"]}
+            "world_generate_s": world["generate_s"],
+            "worker_peak_rss_mib": {"half": rss_half, "full": rss_full, "ratio": ratio(rss_full, rss_half)}}
 
 
 def run_bench(opts: BenchOptions) -> dict[str, Any]:

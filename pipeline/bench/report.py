@@ -142,6 +142,11 @@ def _parallel(r: dict[str, Any]) -> list[str]:
                      f"keyframes (x{_f(g['keyframes_ratio'])}) took x{_f(g['time_ratio'])} the wall time and "
                      f"x{_f(g['cpu_ratio'])} the CPU; per 2x keyframes: **{_f(g['time_ratio_per_2x_keyframes'])}x** "
                      f"(target 1.8x-2.2x, {verdict(g['time_ratio_per_2x_keyframes'], at_least=1.8, at_most=2.2)})")
+        rss = g.get("worker_peak_rss_mib") or {}
+        if rss.get("ratio") is not None:
+            lines.append(f"- bounded memory: peak build-worker RSS {_f(rss['full'], 1)} MiB with x{_f(g['keyframes_ratio'])} "
+                         f"the keyframes vs {_f(rss['half'], 1)} MiB: **x{_f(rss['ratio'])}** (target <= 1.10x, "
+                         f"{verdict(rss['ratio'], at_most=1.1)})")
     else:
         lines.append("- growth with keyframes: not run (`--no-growth`)")
     return lines + [""]
