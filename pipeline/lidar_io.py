@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import os
 from pathlib import Path
 
 import numpy as np
@@ -56,19 +57,23 @@ def read_pcd_bin(path: Path | str, *, sd_token: str | None = None, max_abs_coord
                          detail=detail)
 
     try:
-        data = path.read_bytes()
+        with open(path, "rb") as f:
+            size = os.fstat(f.fileno()).st_size
+            if size == 0:
+                raise fail("lidar file empty", "0 bytes")
+            if size % PCD_POINT_BYTES:
+                raise fail("lidar file truncated",
+                           f"{size} bytes is not a multiple of {PCD_POINT_BYTES} (5 x float32 per point)")
+            pts = np.empty((size // PCD_POINT_BYTES, 5), dtype="<f4")   # read straight into the array
+            got = f.readinto(memoryview(pts.reshape(-1).view(np.uint8)))
     except FileNotFoundError:
         raise fail("lidar file missing") from None
     except IsADirectoryError:
         raise fail("lidar path is a directory") from None
-    if len(data) == 0:
-        raise fail("lidar file empty", "0 bytes")
-    if len(data) % PCD_POINT_BYTES:
-        raise fail("lidar file truncated",
-                   f"{len(data)} bytes is not a multiple of {PCD_POINT_BYTES} (5 x float32 per point)")
-    pts = np.frombuffer(data, dtype="<f4").reshape(-1, 5)
+    if got != size:
+        raise fail("lidar file truncated", f"read {got} of {size} bytes")
     validate_points(pts, fail, max_abs_coord)
-    return pts.astype(np.float32)
+    return pts.astype(np.float32, copy=False)
 
 
 def validate_points(pts: np.ndarray, fail, max_abs_coord: float) -> None:
@@ -77,7 +82,9 @@ def validate_points(pts: np.ndarray, fail, max_abs_coord: float) -> None:
     if not finite.all():
         bad = int((~finite.all(axis=1)).sum())
         raise fail("lidar non-finite values", f"{bad} of {len(pts)} points have NaN/inf")
-    big = np.abs(pts[:, :3]).max(initial=0.0)
+    # |every value| bounds |every coordinate|: the strided xyz-only reduction runs only when it could fail
+    bound = max(float(pts.max(initial=0.0)), -float(pts.min(initial=0.0)))
+    big = np.abs(pts[:, :3]).max(initial=0.0) if bound > max_abs_coord else bound
     if big > max_abs_coord:
         raise fail("lidar absurd coordinates", f"|coordinate| {big:.6g} m > max_abs_coord {max_abs_coord:g}")
     for col, name in ((3, "intensity"), (4, "ring")):

@@ -110,11 +110,13 @@ def read_stage_manifest(ctx: BuildContext, stage: str) -> dict[str, Any]:
     return json.loads(path.read_text())
 
 
-def output_entry(root: Path, path: Path) -> tuple[str, dict[str, Any]]:
+def output_entry(root: Path, path: Path, sha256: str | None = None) -> tuple[str, dict[str, Any]]:
+    """(path relative to `root`, {size, sha256}); `sha256` when the writer hashed the bytes as it wrote them
+    (then the file is not read again)."""
     from pipeline.files import sha256_file
 
     rel = str(path.relative_to(root))
-    return rel, {"size": path.stat().st_size, "sha256": sha256_file(path)}
+    return rel, {"size": path.stat().st_size, "sha256": sha256 if sha256 is not None else sha256_file(path)}
 
 
 def run_partition_task(stage_name: str, ctx: BuildContext, part: Partition, key: str) -> dict[str, Any]:

@@ -54,19 +54,36 @@ def check_schema_version(version: str) -> None:
 
 # --------------------------------------------------------------------------------------------- npz / json
 def npz_bytes(arrays: Mapping[str, np.ndarray]) -> bytes:
-    """A deterministic .npz (ZIP_STORED, fixed dates, sorted names, no object arrays)."""
+    """A deterministic .npz (ZIP_STORED, fixed dates, sorted names, no object arrays).
+
+    Each member is the `.npy` header followed by the array's own buffer, streamed into the zip
+    without intermediate copies (same bytes as `np.lib.format.write_array` + `ZipFile.writestr`)."""
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_STORED) as zf:
         for name in sorted(arrays):
             arr = np.array(arrays[name], order="C", copy=False)   # (ascontiguousarray makes 0-d 1-d)
             if arr.dtype.hasobject:
                 raise TypeError(f"npz member {name!r} has an object dtype (would need pickle)")
-            body = io.BytesIO()
-            np.lib.format.write_array(body, arr, allow_pickle=False)
+            header = _npy_header(arr)
             info = zipfile.ZipInfo(f"{name}.npy", date_time=_ZIP_DATE)
             info.external_attr = 0o644 << 16
-            zf.writestr(info, body.getvalue())
+            info.file_size = len(header) + arr.nbytes      # what writestr sets (decides zip64 the same way)
+            with zf.open(info, mode="w") as dest:
+                dest.write(header)
+                if arr.nbytes:
+                    dest.write(arr.reshape(-1).view(np.uint8))
     return buf.getvalue()
+
+
+def _npy_header(arr: np.ndarray) -> bytes:
+    """The `.npy` header `np.lib.format.write_array` writes for a C-contiguous `arr`."""
+    head = io.BytesIO()
+    write_header = getattr(np.lib.format, "_write_array_header", None)
+    if write_header is None:   # another numpy: write the whole array once and keep its header
+        np.lib.format.write_array(head, arr, allow_pickle=False)
+        return head.getvalue()[:head.tell() - arr.nbytes]
+    write_header(head, np.lib.format.header_data_from_array_1_0(arr), None)
+    return head.getvalue()
 
 
 def load_npz(data: bytes) -> dict[str, np.ndarray]:
@@ -79,7 +96,12 @@ def json_bytes(obj: Any) -> bytes:
     return json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=False, allow_nan=False).encode()
 
 
+_PLAIN_TYPES = frozenset({str, int, float, bool, type(None)})
+
+
 def _json_plain(obj: Any) -> Any:
+    if type(obj) in _PLAIN_TYPES:       # exact JSON scalars (not numpy's float64 etc.): returned as they are
+        return obj
     if isinstance(obj, np.ndarray):
         return obj.tolist()
     if isinstance(obj, np.generic):

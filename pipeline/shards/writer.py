@@ -9,16 +9,17 @@ A shard is streamed into a temporary file beside its final name and renamed when
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import io
 import logging
 import re
 import tarfile
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any, BinaryIO, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from pipeline.files import atomic_path, atomic_write_json, sha256_file
+from pipeline.files import atomic_path, atomic_write_json
 from pipeline.shards.format import SCHEMA_VERSION
 
 log = logging.getLogger(__name__)
@@ -70,7 +71,43 @@ def _tarinfo(name: str, size: int) -> tarfile.TarInfo:
     return info
 
 
-def add_sample(tar: tarfile.TarFile, key: str, members: Mapping[str, bytes]) -> int:
+class TarStream:
+    """A ustar archive streamed into an open binary file, sha256 computed over the bytes as written.
+
+    Byte-identical to `tarfile.open(fileobj=f, mode="w", format=tarfile.USTAR_FORMAT)` fed with
+    `addfile(_tarinfo(name, len(data)), BytesIO(data))` and closed (header, payload, NUL padding to
+    512-byte blocks, two NUL end blocks, padding to a 10240-byte record), but without tarfile's
+    16 KiB copy loop and without reading the finished shard back to hash it.
+    """
+
+    def __init__(self, f: BinaryIO) -> None:
+        self.f = f
+        self.offset = 0
+        self._hash = hashlib.sha256()
+
+    def _write(self, data: bytes | memoryview) -> None:
+        self.f.write(data)
+        self._hash.update(data)
+        self.offset += len(data)
+
+    def add(self, name: str, data: bytes) -> None:
+        """One regular file member (fixed header fields, see `_tarinfo`)."""
+        self._write(_tarinfo(name, len(data)).tobuf(tarfile.USTAR_FORMAT, tarfile.ENCODING, "surrogateescape"))
+        self._write(data)
+        remainder = len(data) % tarfile.BLOCKSIZE
+        if remainder:
+            self._write(tarfile.NUL * (tarfile.BLOCKSIZE - remainder))
+
+    def close(self) -> str:
+        """Write the end-of-archive blocks and the record padding; returns the sha256 hex digest."""
+        self._write(tarfile.NUL * (2 * tarfile.BLOCKSIZE))
+        remainder = self.offset % tarfile.RECORDSIZE
+        if remainder:
+            self._write(tarfile.NUL * (tarfile.RECORDSIZE - remainder))
+        return self._hash.hexdigest()
+
+
+def add_sample(tar: tarfile.TarFile | TarStream, key: str, members: Mapping[str, bytes]) -> int:
     """Append one sample (members sorted by name); returns the bytes of payload written."""
     check_key(key)
     total = 0
@@ -78,22 +115,29 @@ def add_sample(tar: tarfile.TarFile, key: str, members: Mapping[str, bytes]) -> 
         if not _MEMBER_RE.match(name):
             raise ValueError(f"invalid member name {name!r} for sample {key}: lower case, one dot")
         data = members[name]
-        tar.addfile(_tarinfo(f"{key}.{name}", len(data)), io.BytesIO(data))
+        if isinstance(tar, TarStream):
+            tar.add(f"{key}.{name}", data)
+        else:
+            tar.addfile(_tarinfo(f"{key}.{name}", len(data)), io.BytesIO(data))
         total += len(data)
     return total
 
 
 def write_shard(path: Path, samples: Iterable[tuple[str, Mapping[str, bytes]]]) -> ShardInfo:
-    """Stream samples into `path` atomically (temp name + rename); returns its ShardInfo."""
+    """Stream samples into `path` atomically (temp name + fsync + rename); returns its ShardInfo.
+
+    The sha256 is computed while the bytes are written (no second read of the shard)."""
     path = Path(path)
     keys: list[str] = []
     with atomic_path(path) as tmp:
-        with open(tmp, "wb") as f, tarfile.open(fileobj=f, mode="w", format=tarfile.USTAR_FORMAT) as tar:
+        with open(tmp, "wb") as f:
+            tar = TarStream(f)
             for key, members in samples:
                 add_sample(tar, key, members)
                 keys.append(key)
-    return ShardInfo(url=path.name, nsamples=len(keys), size=path.stat().st_size, sha256=sha256_file(path),
-                     keys=tuple(keys))
+            digest = tar.close()
+            size = tar.offset
+    return ShardInfo(url=path.name, nsamples=len(keys), size=size, sha256=digest, keys=tuple(keys))
 
 
 def read_shard(path: Path) -> list[tuple[str, dict[str, bytes]]]:
@@ -115,30 +159,46 @@ def read_shard(path: Path) -> list[tuple[str, dict[str, bytes]]]:
 # --------------------------------------------------------------------------------------------- assignment
 def assign_shards(tokens: Sequence[str], sizes: Sequence[int], *, seed: int, max_samples: int,
                   max_bytes: int) -> list[list[str]]:
-    """Cut a seeded permutation of the sorted tokens into shards by count and estimated bytes.
+    """Cut a seeded permutation of the sorted tokens into shards of near-equal count, within the limits.
 
-    The permutation (numpy PCG64 seeded with `seed`) mixes scenes; a shard closes when adding the
-    next sample would exceed `max_samples` or `max_bytes` (a single oversized sample gets its own).
+    The permutation (numpy PCG64 seeded with `seed`) mixes scenes. The number of shards is the least
+    that the limits allow (`ceil(n / max_samples)`, or more when the estimated bytes need it), and the
+    samples are spread evenly over them (200 samples at max 64 -> 4 x 50, not 64/64/64/8), so the
+    shard tasks of a block take about the same time. A shard also closes early when adding the next
+    sample would exceed `max_bytes` (a single oversized sample gets its own shard).
     """
     if max_samples < 1 or max_bytes < 1:
         raise ValueError("max_samples_per_shard and max_bytes_per_shard must be positive")
     size_of = dict(zip(tokens, sizes))
     ordered = sorted(size_of)
     perm = np.random.Generator(np.random.PCG64(seed)).permutation(len(ordered))
+    total = sum(int(size_of[t]) for t in ordered)
+    planned = max(_ceil_div(len(ordered), max_samples), _ceil_div(total, max_bytes), 1)
     shards: list[list[str]] = []
     current: list[str] = []
     current_bytes = 0
-    for i in perm:
+    limit = _even_limit(len(ordered), planned, max_samples)
+    for n_done, i in enumerate(perm):
         tok = ordered[int(i)]
         est = int(size_of[tok])
-        if current and (len(current) >= max_samples or current_bytes + est > max_bytes):
+        if current and (len(current) >= limit or current_bytes + est > max_bytes):
             shards.append(current)
             current, current_bytes = [], 0
+            limit = _even_limit(len(ordered) - n_done, planned - len(shards), max_samples)
         current.append(tok)
         current_bytes += est
     if current:
         shards.append(current)
     return shards
+
+
+def _ceil_div(a: int, b: int) -> int:
+    return -(-int(a) // int(b))
+
+
+def _even_limit(remaining: int, shards_left: int, max_samples: int) -> int:
+    """Samples for the next shard so that the remaining ones spread evenly over the shards left."""
+    return min(max_samples, _ceil_div(remaining, max(1, shards_left)))
 
 
 # --------------------------------------------------------------------------------------------- index.json

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import logging
 import os
+from collections import OrderedDict
 from pathlib import Path
 from typing import Any, Iterator
 
@@ -39,6 +40,8 @@ SETS: tuple[str, ...] = ("keyframes", "sweeps")
 #: estimated bytes per LiDAR point stored (14) over bytes per point on disk (20), times a ROI keep ratio
 _LIDAR_EST = 14 / 20 * 0.8
 _TEXT_EST = 32 * 1024
+_TEXT_CACHE: "OrderedDict[tuple[Any, ...], dict[str, Any]]" = OrderedDict()
+_TEXT_CACHE_SIZE = 8      # scene partitions' text kept per worker process (a shard reads <= mix_partitions)
 
 
 class ShardsStage(Stage):
@@ -288,18 +291,60 @@ class _KeyframeSource:
 
     def __init__(self, ctx: BuildContext, pid: str, tokens: set[str]) -> None:
         from pipeline.stages.augment import load_masked
-        from pipeline.stages.index import keyframe_rows
         from pipeline.stages.poses import load_poses
         from pipeline.stages.targets import TargetsReader
         from pipeline.stages.text import load_text
 
-        self.rows = {r["sample_token"]: r for r in keyframe_rows(ctx, pid) if r["sample_token"] in tokens}
+        self.rows = {r["sample_token"]: r for r in _keyframe_rows(ctx, pid, tokens)}
         self.poses = {t: p for t, p in load_poses(ctx, pid).items() if t in tokens}
-        self.text = {t: v for t, v in load_text(ctx, pid).items() if t in tokens}
+        self.text = {t: v for t, v in _cached_text(ctx, pid, load_text).items() if t in tokens}
         self.masked = {t: v for t, v in load_masked(ctx, pid).items() if t in tokens}
         self.reader = TargetsReader(ctx, pid)
         self.frames = set(self.reader.frames())
         self.lidar_quarantined = set(self.reader.quarantined())
+
+
+#: the keyframes.parquet columns a keyframe sample uses (the others, e.g. lidar_sweeps, are not converted)
+_KEYFRAME_COLUMNS = ["sample_token", "scene_token", "scene_name", "location", "timestamp", "frame_idx", "cams"]
+
+
+def _keyframe_rows(ctx: BuildContext, pid: str, tokens: set[str]) -> list[dict[str, Any]]:
+    """The index rows of one scene partition's keyframes that a shard needs (only those become dicts)."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    from pipeline.stages.index import read_index
+
+    table = read_index(ctx, "keyframes", columns=_KEYFRAME_COLUMNS, partition=pid)
+    wanted = pc.is_in(table["sample_token"], value_set=pa.array(sorted(tokens), type=pa.string()))
+    return table.filter(wanted).to_pylist()
+
+
+def _stat_key(path: Path) -> tuple[int, int, int] | None:
+    try:
+        st = path.stat()
+    except FileNotFoundError:
+        return None
+    return st.st_ino, st.st_size, st.st_mtime_ns
+
+
+def _cached_text(ctx: BuildContext, pid: str, load: Any) -> dict[str, Any]:
+    """`load_text(ctx, pid)`, cached per worker process: every shard task of a block reads the same scene
+    partitions' text. Keyed by the (inode, size, mtime) of each source's jsonl, so a rewritten file
+    (atomic rename = new inode) is read again; the records are frozen and only read here."""
+    from pipeline.stages.text import SOURCE_ORDER
+
+    base = ctx.stage_dir("text")
+    key = (str(base), pid) + tuple(_stat_key(base / source / f"{pid}.jsonl") for source in SOURCE_ORDER)
+    hit = _TEXT_CACHE.get(key)
+    if hit is None:
+        hit = load(ctx, pid)
+        _TEXT_CACHE[key] = hit
+        while len(_TEXT_CACHE) > _TEXT_CACHE_SIZE:
+            _TEXT_CACHE.popitem(last=False)
+    else:
+        _TEXT_CACHE.move_to_end(key)
+    return hit
 
 
 def _grouped(samples: list[tuple[str, str]]) -> dict[str, set[str]]:

@@ -2,7 +2,7 @@
 
 Per partition (a group of scenes) one dask task writes under `targets/<pid>/`:
 - `points.bin`: packed records (x, y, z float32, intensity uint8, ring uint8) = 14 bytes/point,
-  little-endian, frame after frame (read with a memory map: random access, memory bounded);
+  little-endian, frame after frame (read with one positioned read per frame: random access, memory bounded);
 - `index.json`: {frames: {sd_token: {start, count, own, sweeps, raw, ...}}, quarantined: {sd_token: reason},
   future_frame, config}; with TargetsConfig.sweeps > 0 a keyframe's entry is the aggregate whose first
   `own` points are the frame's own sweep (the pre-training set reads those: `points(t, current_only=True)`);
@@ -17,8 +17,10 @@ stored points are unchanged: consumers map frame k with the poses stage's `lidar
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
+import os
 from pathlib import Path
 from typing import Any, BinaryIO
 
@@ -112,17 +114,20 @@ def pretrain_entries(sweep_rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 # ---------------------------------------------------------------- writing
 class PointWriter:
-    """Appends frames to an open `points.bin` and keeps their index."""
+    """Appends frames to an open `points.bin`, keeps their index and the sha256 of the bytes written."""
 
     def __init__(self, f: BinaryIO) -> None:
         self.f = f
         self.n = 0
         self.frames: dict[str, dict[str, Any]] = {}
+        self.hash = hashlib.sha256()
 
     def add(self, token: str, pts: Points, **meta: Any) -> None:
         rec = np.empty(len(pts), dtype=POINT_DTYPE)
         rec["xyz"], rec["intensity"], rec["ring"] = pts.xyz, pts.intensity, pts.ring
-        self.f.write(rec.tobytes())
+        data = rec.view(np.uint8)
+        self.f.write(data)
+        self.hash.update(data)
         self.frames[token] = {"start": self.n, "count": len(pts), **meta}
         self.n += len(pts)
 
@@ -157,6 +162,7 @@ def build_partition(dataroot: Path, keyframes: list[dict[str, Any]], sweep_rows:
         "schema_version": SCHEMA_VERSION, "frames": w.frames, "quarantined": quarantined,
         "future_frame": config.future_frame, "point_bytes": POINT_DTYPE.itemsize, "config": config.to_dict(),
         "counts": counts})
+    counts["points_sha256"] = w.hash.hexdigest()
     return counts
 
 
@@ -189,14 +195,13 @@ def _write_pretrain(out_dir: Path, entries: list[dict[str, Any]]) -> None:
 
 # ---------------------------------------------------------------- reading
 class TargetsReader:
-    """Random access to one partition's ray targets (memory-mapped; reads only what is asked for)."""
+    """Random access to one partition's ray targets (one positioned read per frame; reads only what is asked for)."""
 
     def __init__(self, ctx: BuildContext | Path | str, partition_id: str) -> None:
         base = ctx.stage_dir("targets") if isinstance(ctx, BuildContext) else Path(ctx)
         self.dir = base / partition_id
         self._index = json.loads((self.dir / "index.json").read_text())
         check_compatible(self._index.get("schema_version", "0.0.0"), "targets")
-        self._mm: np.ndarray | None = None
 
     @property
     def future_frame(self) -> str:
@@ -212,14 +217,6 @@ class TargetsReader:
         """LiDAR sample_data tokens whose blob was bad (their keyframes must be left out)."""
         return set(self._index["quarantined"])
 
-    def _points_map(self) -> np.ndarray:
-        if self._mm is None:
-            path = self.dir / "points.bin"
-            size = path.stat().st_size
-            self._mm = (np.memmap(path, dtype=POINT_DTYPE, mode="r") if size
-                        else np.zeros(0, dtype=POINT_DTYPE))
-        return self._mm
-
     def points(self, lidar_sd_token: str, current_only: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(xyz float32 (N, 3), intensity uint8 (N,), ring uint8 (N,)) in the frame's own LiDAR frame.
         `current_only`: the keyframe's own sweep even when targets aggregate previous sweeps."""
@@ -229,9 +226,27 @@ class TargetsReader:
             raise KeyError(f"LiDAR frame {lidar_sd_token} not in partition {self.dir.name}"
                            + (f" (quarantined: {reason})" if reason else ""))
         count = entry["own"] if current_only else entry["count"]
-        rec = np.array(self._points_map()[entry["start"]:entry["start"] + count])
+        rec = self._read_records(int(entry["start"]), int(count))
         return (np.ascontiguousarray(rec["xyz"]), np.ascontiguousarray(rec["intensity"]),
                 np.ascontiguousarray(rec["ring"]))
+
+    def _read_records(self, start: int, count: int) -> np.ndarray:
+        """`count` records from record `start`, read with one pread into a fresh array (no memory-map
+        page faults, one copy instead of the memory map's copy-out)."""
+        rec = np.empty(count, dtype=POINT_DTYPE)
+        if count == 0:
+            return rec
+        want = count * POINT_DTYPE.itemsize
+        view = memoryview(rec.view(np.uint8))
+        fd = os.open(self.dir / "points.bin", os.O_RDONLY)
+        try:
+            got = os.preadv(fd, [view], start * POINT_DTYPE.itemsize)
+        finally:
+            os.close(fd)
+        if got != want:
+            raise DataError("targets points.bin shorter than its index", file=self.dir / "points.bin",
+                            detail=f"{got} of {want} bytes at record {start}")
+        return rec
 
     def rays(self, lidar_sd_token: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(origin (3,), direction (N, 3), depth (N,)) float64 of the stored points."""
@@ -262,8 +277,9 @@ class TargetsStage(Stage):
         out_dir = ctx.stage_dir(self.name) / part.id
         counts = build_partition(Path(ctx.nuscenes), keyframes, sweeps, config, quarantine, out_dir)
         root = ctx.stage_dir(self.name)
-        outputs = dict(output_entry(root, out_dir / n)
-                       for n in ("points.bin", "index.json", "pretrain.json", "pretrain.npz"))
+        points_sha = counts.pop("points_sha256")       # hashed while written: points.bin is not read back
+        outputs = dict([output_entry(root, out_dir / "points.bin", sha256=points_sha)]
+                       + [output_entry(root, out_dir / n) for n in ("index.json", "pretrain.json", "pretrain.npz")])
         return PartResult(counts=counts, outputs=outputs)
 
     def finalize(self, ctx: BuildContext, config: TargetsConfig, results: dict[str, dict[str, Any]]) -> dict[str, Any]:
