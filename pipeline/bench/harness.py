@@ -217,7 +217,9 @@ def run_bench(opts: BenchOptions) -> dict[str, Any]:
     result["total_s"] = round(time.perf_counter() - t0, 1)
     result["machine"]["sharing"] = sharing(busy0, own0, result["total_s"])
     if not opts.keep:
-        for name in ("world", "world_half", "build_kf_1w", "build_kf_2w", "build_full_2w", "build_kf_half", "baseline.tar"):
+        # the builds go; the worlds stay when they were reused (they were not ours to delete)
+        worlds = () if opts.reuse_world else ("world", "world_half")
+        for name in (*worlds, "build_kf_1w", "build_kf_2w", "build_full_2w", "build_kf_half", "baseline.tar"):
             p = opts.work / name
             shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
     return result
