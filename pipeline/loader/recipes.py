@@ -22,6 +22,7 @@ import importlib
 import importlib.util
 import logging
 import zlib
+from collections.abc import Sequence
 from typing import Any, Callable, Mapping
 
 import numpy as np
@@ -38,6 +39,18 @@ CAPTION_QUESTION = "Can you provide a summary of the current driving scenario ba
 #: image_reduce -> the opencv decode flag (JPEG DCT scaling is exact for these factors)
 REDUCE_FLAGS: dict[int, str] = {1: "IMREAD_COLOR", 2: "IMREAD_REDUCED_COLOR_2", 4: "IMREAD_REDUCED_COLOR_4",
                                 8: "IMREAD_REDUCED_COLOR_8"}
+
+
+def _rgb_flag() -> int:
+    """`cv2.IMREAD_COLOR_RGB` (opencv >= 4.10: libjpeg writes RGB directly), else 0 (BGR + cvtColor)."""
+    try:
+        import cv2
+    except ImportError:
+        return 0
+    return int(getattr(cv2, "IMREAD_COLOR_RGB", 0))
+
+
+_RGB_FLAG = _rgb_flag()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,18 +84,18 @@ class Recipe:
     set: str
     split: str
     frames: int
-    build: Callable[[dict[str, Any], RecipeOptions, int], list[dict[str, Any]]]
+    build: Callable[[dict[str, Any], RecipeOptions, int], Sequence[dict[str, Any]]]
     shuffle: bool = True             # False: the recipe always reads in order (eval)
 
 
 # --------------------------------------------------------------------------------------------- pieces
 def images_from_jpegs(jpegs: Mapping[str, bytes], token: str, reduce: int = 1) -> np.ndarray:
     """(6, H, W, 3) uint8 RGB in HERMES order (H, W divided by `reduce` with JPEG DCT scaling);
-    DataError naming the camera when one fails. Each image is converted BGR->RGB straight into its
-    slot of one preallocated array (no strided copies)."""
+    DataError naming the camera when one fails. libjpeg decodes straight to RGB (`IMREAD_COLOR_RGB`,
+    same pixels as BGR + cvtColor) and each image is copied once into its slot of one array."""
     import cv2
 
-    flag = getattr(cv2, REDUCE_FLAGS[reduce])
+    flag = getattr(cv2, REDUCE_FLAGS[reduce]) | _RGB_FLAG
     out: np.ndarray | None = None
     for k, cam in enumerate(CAMERAS):
         img = cv2.imdecode(np.frombuffer(jpegs[cam], np.uint8), flag)
@@ -93,28 +106,44 @@ def images_from_jpegs(jpegs: Mapping[str, bytes], token: str, reduce: int = 1) -
         elif img.shape != out.shape[1:]:
             raise DataError("camera images differ in size", record=token, field=f"{cam.lower()}.jpg",
                             detail=f"{img.shape[1]}x{img.shape[0]} vs {out.shape[2]}x{out.shape[1]}")
-        cv2.cvtColor(img, cv2.COLOR_BGR2RGB, dst=out[k])
+        if _RGB_FLAG:
+            out[k] = img
+        else:
+            cv2.cvtColor(img, cv2.COLOR_BGR2RGB, dst=out[k])
     assert out is not None
     return out
 
 
 def frame_from_lidar(lidar: Mapping[str, np.ndarray], slot: int, opts: RecipeOptions) -> dict[str, Any]:
-    """Points and rays of one frame slot (hold-last slots share their source frame's points)."""
+    """Points and rays of one frame slot (hold-last slots share their source frame's points).
+    Rays are computed in float32 (depth = sqrt(x^2 + y^2 + z^2), dir = p * (1 / depth); within a few ulp
+    of the float64 norm; a zero point gets dir 0)."""
     f = int(lidar["frame_of_slot"][slot])
     a, b = int(lidar["offsets"][f]), int(lidar["offsets"][f + 1])
     xyz = np.asarray(lidar["xyz"][a:b], dtype=np.float32)
     out: dict[str, Any] = {}
     if opts.points:
-        feats = np.stack([lidar["intensity"][a:b], lidar["ring"][a:b]], axis=1).astype(np.float32)
-        out["points"] = np.concatenate([xyz, feats], axis=1)
+        pts = np.empty((b - a, 5), np.float32)
+        pts[:, :3] = xyz
+        pts[:, 3] = lidar["intensity"][a:b]
+        pts[:, 4] = lidar["ring"][a:b]
+        out["points"] = pts
     if opts.rays:
-        depth = np.linalg.norm(xyz.astype(np.float64), axis=1)
-        safe = np.where(depth > 0, depth, 1.0)[:, None]
-        scale = HERMES_DEPTH_SCALE if opts.scale_depth else 1.0
+        depth = depth_from_xyz(xyz)
+        inv = np.divide(np.float32(1.0), depth, out=np.zeros_like(depth), where=depth > 0)
         out["ray_origin"] = np.zeros(3, dtype=np.float32)
-        out["ray_dir"] = (xyz / safe).astype(np.float32)
-        out["ray_depth"] = (depth * scale).astype(np.float32)
+        out["ray_dir"] = xyz * inv[:, None]
+        out["ray_depth"] = depth * np.float32(HERMES_DEPTH_SCALE) if opts.scale_depth else depth
     return out
+
+
+def depth_from_xyz(xyz: np.ndarray) -> np.ndarray:
+    """|p| of (N, 3) float32 points, in float32 (x*x + y*y + z*z, then sqrt in place)."""
+    x, y, z = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+    d2 = x * x
+    d2 += y * y
+    d2 += z * z
+    return np.sqrt(d2, out=d2)
 
 
 def keyframe_frames(d: dict[str, Any], n: int, opts: RecipeOptions) -> list[dict[str, Any]]:
@@ -238,29 +267,63 @@ def refine(d: dict[str, Any], opts: RecipeOptions, seed: int) -> list[dict[str, 
     return [out]
 
 
-def align(d: dict[str, Any], opts: RecipeOptions, seed: int) -> list[dict[str, Any]]:
-    """Each captioned keyframe -> its masked variants (masked_cam -1..5; image k = the mask image)."""
+class AlignVariants(Sequence):
+    """The masked variants of one keyframe, each built when it is taken (iteration or indexing).
+
+    The six JPEGs are decoded once. Variant -1 (all views) carries that decoded array itself, made
+    read-only (`images.flags.writeable` is False: copy it to modify it); every masked variant k gets
+    its own writable array (five camera copies + the mask image), so at most one variant's images
+    are materialised at a time when the caller consumes them in order. The other keys are shared
+    by the variants as before (calibration, frames: treat them as read-only)."""
+
+    def __init__(self, base: dict[str, Any], variants: list[dict[str, Any]], opts: RecipeOptions) -> None:
+        self.base, self.variants, self.opts = base, variants, opts
+        self.cams = [_masked_cam(v, base["token"]) for v in variants]
+        images = base.get("images")
+        if images is not None:
+            images.flags.writeable = False
+
+    def __len__(self) -> int:
+        return len(self.variants)
+
+    def __getitem__(self, i: int) -> dict[str, Any]:  # type: ignore[override]
+        if not isinstance(i, int):
+            raise TypeError("AlignVariants index must be an int")
+        v, k = self.variants[i], self.cams[i]
+        sample = dict(self.base)
+        if self.opts.images and k >= 0:
+            sample["images"] = masked_images(self.base["images"], k, self.opts.mask_value)
+        sample["masked_cam"] = k
+        sample["caption_views"] = list(v.get("views", []))
+        sample["conversation"] = caption_turns(v)
+        return sample
+
+
+def masked_images(images: np.ndarray, k: int, value: int) -> np.ndarray:
+    """A new (6, H, W, 3) array: `images` with camera k replaced by the constant mask image."""
+    out = np.empty_like(images)
+    out[:k] = images[:k]
+    out[k] = value
+    out[k + 1:] = images[k + 1:]
+    return out
+
+
+def _masked_cam(v: Mapping[str, Any], token: str) -> int:
+    k = int(v["masked_cam"])
+    if not -1 <= k < len(CAMERAS):
+        raise DataError("masked_cam outside -1..5", record=token, field="text.json:masked", detail=str(k))
+    return k
+
+
+def align(d: dict[str, Any], opts: RecipeOptions, seed: int) -> Sequence[dict[str, Any]]:
+    """Each captioned keyframe -> its masked variants (masked_cam -1..5; image k = the mask image),
+    as a lazy `AlignVariants` sequence (empty list when the keyframe has no caption)."""
     variants = list(d.get("text", {}).get("masked", []))
     if not variants:
         return []
     base = base_sample(d, opts)
     base["frames"] = keyframe_frames(d, opts.frames or 1, opts)
-    out = []
-    for v in variants:
-        k = int(v["masked_cam"])
-        if not -1 <= k < len(CAMERAS):
-            raise DataError("masked_cam outside -1..5", record=base["token"], field="text.json:masked",
-                            detail=str(k))
-        sample = dict(base)
-        if opts.images and k >= 0:
-            images = base["images"].copy()
-            images[k] = opts.mask_value
-            sample["images"] = images
-        sample["masked_cam"] = k
-        sample["caption_views"] = list(v.get("views", []))
-        sample["conversation"] = caption_turns(v)
-        out.append(sample)
-    return out
+    return AlignVariants(base, variants, opts)
 
 
 def pretrain(d: dict[str, Any], opts: RecipeOptions, seed: int) -> list[dict[str, Any]]:

@@ -10,21 +10,19 @@ the sha256 of the whole stream against index.json.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import logging
-import tarfile
 import urllib.parse
 import urllib.request
 from pathlib import Path
 from typing import IO, Any, Iterator, Sequence
 
 from pipeline.errors import DataError, PipelineError
+from pipeline.loader.tarstream import HashingReader, TarProblem, iter_members
 
 log = logging.getLogger(__name__)
 
 INDEX_NAME = "index.json"
-CHUNK = 1 << 20
 HTTP_TIMEOUT_S = 60.0
 
 
@@ -192,25 +190,6 @@ def resolve(source: str | Path | Sequence[str], *, split: str = "train", set_nam
     raise PipelineError(f"cannot load shards from {text!r}: not a directory, index.json or .tar")
 
 
-class _HashingReader:
-    """A read-only stream wrapper that hashes and counts every byte read through it."""
-
-    def __init__(self, raw: IO[bytes]) -> None:
-        self.raw = raw
-        self.sha = hashlib.sha256()
-        self.nbytes = 0
-
-    def read(self, n: int = -1) -> bytes:
-        data = self.raw.read(n)
-        self.sha.update(data)
-        self.nbytes += len(data)
-        return data
-
-    def drain(self) -> None:
-        while self.read(CHUNK):
-            pass
-
-
 def _key_of(name: str) -> tuple[str, str]:
     dirname, _, base = name.rpartition("/")
     stem, dot, ext = base.partition(".")
@@ -219,18 +198,12 @@ def _key_of(name: str) -> tuple[str, str]:
     return (f"{dirname}/{stem}" if dirname else stem), ext
 
 
-def _members(tar: tarfile.TarFile, url: str) -> Iterator[tuple[str, str, bytes]]:
+def _members(reader: HashingReader, url: str) -> Iterator[tuple[str, str, bytes]]:
     try:
-        for info in tar:
-            if not info.isfile():
-                continue
-            f = tar.extractfile(info)
-            data = f.read() if f is not None else b""
-            if len(data) != info.size:
-                raise DataError("truncated tar member", file=url, record=info.name)
-            key, ext = _key_of(info.name)
+        for name, data in iter_members(reader):
+            key, ext = _key_of(name)
             yield key, ext, data
-    except (tarfile.TarError, EOFError) as err:
+    except TarProblem as err:
         raise DataError("corrupt or truncated tar", file=url, detail=str(err)) from None
 
 
@@ -242,24 +215,23 @@ def iter_tar_samples(info: ShardInfo, *, verify: bool = True) -> Iterator[tuple[
     naming the shard. The caller may stop early (closing the generator skips the check).
     """
     stream = open_stream(info.url)
-    reader = _HashingReader(stream)
+    reader = HashingReader(stream)
     n = 0
     try:
-        with tarfile.open(fileobj=reader, mode="r|*") as tar:  # type: ignore[call-overload]
-            current: dict[str, Any] | None = None
-            for key, ext, data in _members(tar, info.url):
-                if current is not None and current["__key__"] != key:
-                    yield n, current
-                    n += 1
-                    current = None
-                if current is None:
-                    current = {"__key__": key, "__shard__": info.name, "__url__": info.url}
-                if ext in current:
-                    raise DataError("duplicate member in sample", file=info.url, record=key, field=ext)
-                current[ext] = data
-            if current is not None:
+        current: dict[str, Any] | None = None
+        for key, ext, data in _members(reader, info.url):
+            if current is not None and current["__key__"] != key:
                 yield n, current
                 n += 1
+                current = None
+            if current is None:
+                current = {"__key__": key, "__shard__": info.name, "__url__": info.url}
+            if ext in current:
+                raise DataError("duplicate member in sample", file=info.url, record=key, field=ext)
+            current[ext] = data
+        if current is not None:
+            yield n, current
+            n += 1
         if verify:
             reader.drain()
             _verify(info, n, reader)
@@ -267,7 +239,7 @@ def iter_tar_samples(info: ShardInfo, *, verify: bool = True) -> Iterator[tuple[
         stream.close()
 
 
-def _verify(info: ShardInfo, n: int, reader: _HashingReader) -> None:
+def _verify(info: ShardInfo, n: int, reader: HashingReader) -> None:
     if n != info.nsamples:
         raise DataError("shard sample count disagrees with index.json", file=info.url,
                         detail=f"index says {info.nsamples}, shard has {n}")
