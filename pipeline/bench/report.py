@@ -47,7 +47,7 @@ def _machine(r: dict[str, Any]) -> list[str]:
     lines = ["## Machine", "",
              f"- CPU: {m['cpu_model']} ({m['logical_cores']} logical cores, {m['usable_cores']} usable), "
              f"{m['memory_gib']} GiB memory; {m['platform']}, Python {m['python']}",
-             f"- libraries: " + ", ".join(f"{k} {v}" for k, v in sorted(m["versions"].items()) if v),
+             "- libraries: " + ", ".join(f"{k} {v}" for k, v in sorted(m["versions"].items()) if v),
              f"- load average at start {m['load_average']}, at end {m.get('load_average_end')}"]
     share = m.get("sharing")
     if share:

@@ -29,7 +29,6 @@ An index.json with an unknown schema major version is refused when the dataset i
 
 from __future__ import annotations
 
-import json
 import logging
 import sys
 import zipfile
@@ -37,18 +36,17 @@ from typing import Any, Iterator, Mapping, Sequence
 
 import numpy as np
 
-from pipeline.constants import CAMERAS
 from pipeline.errors import DataError, PipelineError
 from pipeline.loader.collate import collate
-from pipeline.loader.npz import arrays_from_npz
 from pipeline.loader.recipes import RECIPES, RecipeOptions, get_recipe
 from pipeline.loader.sources import ShardSet, resolve
+from pipeline.shards import format as fmt
 from pipeline.loader.split import (REMAINDER_POLICIES, EpochPlan, advance, buffer_rng, iter_segments,
                                    shuffle_buffer)
 
 log = logging.getLogger(__name__)
 
-__all__ = ["ShardDataset", "collate", "decode", "decode_members", "RECIPES", "RecipeOptions", "ShardSet", "resolve"]
+__all__ = ["ShardDataset", "collate", "decode", "RECIPES", "RecipeOptions", "ShardSet", "resolve"]
 STATE_VERSION = 1
 CORRUPT_POLICIES = ("raise", "skip")
 
@@ -70,50 +68,16 @@ def _torch_rank() -> tuple[int, int] | None:
 
 
 def decode(raw: Mapping[str, Any]) -> dict[str, Any]:
-    """Decode a raw tar sample (what `pipeline.shards.format.decode_sample` returns, with the fast
-    `.npz` reader of `pipeline.loader.npz`), naming shard and sample in a `DataError`."""
+    """Decode a raw tar sample (`pipeline.shards.format.decode_sample`), naming shard and sample in a
+    `DataError`."""
     shard, key = raw.get("__url__"), raw.get("__key__")
     try:
-        return decode_members(raw)
+        return fmt.decode_sample(raw)
     except DataError as err:
         raise DataError(err.reason, file=shard, record=key, field=err.field, detail=err.detail) from None
     except (ValueError, KeyError, zipfile.BadZipFile, OSError, EOFError) as err:
         raise DataError("shard member fails to decode", file=shard, record=key,
                         detail=f"{type(err).__name__}: {err}") from None
-
-
-def decode_members(members: Mapping[str, Any]) -> dict[str, Any]:
-    """`pipeline.shards.format.decode_sample` with `arrays_from_npz` for the .npz members (same
-    result, checked by tests/loader/test_decode.py); JPEGs stay encoded."""
-    from pipeline.shards import format as fmt
-
-    by_name: dict[str, bytes] = {}
-    out: dict[str, Any] = {}
-    for key, value in members.items():
-        if key.startswith("__"):
-            out[key] = value
-            continue
-        by_name[fmt.member_name(key)] = value if isinstance(value, bytes) else bytes(value)
-    if "meta.json" not in by_name:
-        raise DataError("shard sample has no meta.json", record=str(out.get("__key__", "")))
-    meta = json.loads(by_name["meta.json"])
-    fmt.check_schema_version(meta.get("schema_version", ""))
-    out["meta"] = meta
-    set_name = meta.get("set", "keyframes")
-    expected = fmt.SET_MEMBERS.get(set_name)
-    if expected is None:
-        raise DataError(f"unknown shard set {set_name!r}", record=meta.get("token"), field="set")
-    missing = [m for m in expected if m not in by_name]
-    if missing:
-        raise DataError("shard sample misses members", detail=", ".join(missing), record=meta.get("token"))
-    out["images"] = {cam: by_name[m] for cam, m in zip(CAMERAS, fmt.CAMERA_MEMBERS)}
-    for m in expected:
-        stem, ext = m.split(".")
-        if ext == "npz":
-            out[stem] = arrays_from_npz(by_name[m])
-        elif ext == "json" and stem != "meta":
-            out[stem] = json.loads(by_name[m])
-    return out
 
 
 class ShardDataset:

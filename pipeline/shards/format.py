@@ -87,9 +87,11 @@ def _npy_header(arr: np.ndarray) -> bytes:
 
 
 def load_npz(data: bytes) -> dict[str, np.ndarray]:
-    """Read an .npz member (allow_pickle=False) into a plain dict of arrays."""
-    with np.load(io.BytesIO(data), allow_pickle=False) as z:
-        return {k: z[k] for k in z.files}
+    """Read an .npz member (never pickle) into a plain dict of writable arrays: the direct reader of
+    `pipeline.shards.npz` for our stored members, `np.load(allow_pickle=False)` for anything else."""
+    from pipeline.shards.npz import arrays_from_npz
+
+    return arrays_from_npz(data)
 
 
 def json_bytes(obj: Any) -> bytes:

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from pipeline.constants import CAMERAS
-from pipeline.loader import ShardDataset, decode_members
-from pipeline.loader.npz import arrays_from_npz
+from pipeline.loader import ShardDataset
+from pipeline.shards.npz import arrays_from_npz
 from pipeline.loader.recipes import RecipeOptions, frame_from_lidar, images_from_jpegs
 from pipeline.loader.sources import iter_tar_samples, resolve
 from pipeline.loader.tarstream import HashingReader, TarProblem, iter_members
@@ -33,13 +33,23 @@ def _same(a, b) -> None:
         assert a == b
 
 
-def test_decode_members_equals_format_decode_sample(shard_dir):
+def _np_load(data: bytes) -> dict:
+    with np.load(io.BytesIO(data), allow_pickle=False) as z:
+        return {k: z[k] for k in z.files}
+
+
+def test_fast_npz_decoding_equals_np_load(shard_dir, monkeypatch):
+    import pipeline.shards.format as fmt
+
     shardset = resolve(str(shard_dir))
     n = 0
     for info in shardset.shards:
         for _, raw in iter_tar_samples(info):
-            fast = decode_members(raw)
-            _same(fast, decode_sample(raw))
+            fast = decode_sample(raw)
+            with monkeypatch.context() as m:
+                m.setattr(fmt, "load_npz", _np_load)
+                plain = decode_sample(raw)
+            _same(fast, plain)
             assert all(a.flags.writeable for a in fast["lidar"].values())
             n += 1
     assert n == shardset.total == 46
