@@ -94,3 +94,12 @@ def test_bench_renders_again_from_its_json(bench_run: tuple[int, Path, Path], tm
     text = again.read_text()
     assert text.startswith(md.read_text().rstrip("\n"))
     assert text.rstrip().endswith("A note.")
+
+
+def test_memory_scale_doubles_the_scenes(tmp_path: Path) -> None:
+    from pipeline.bench.memory_scale import memory_scale
+
+    r = memory_scale(tmp_path, train_scenes=1, keyframes=3, workers=1)
+    assert r["train_scenes"] == [1, 2] and r["small"]["keyframes"] == 3 and r["large"]["keyframes"] == 6
+    assert r["keyframes_ratio"] == 2.0
+    assert r["small"]["peak_mib"] > 0 and r["peak_rss_ratio"] == round(r["large"]["peak_mib"] / r["small"]["peak_mib"], 3)

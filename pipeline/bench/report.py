@@ -204,6 +204,13 @@ def _memory(r: dict[str, Any]) -> list[str]:
             lines.append(f"- loader worker, recipe `{name}`, one full epoch (1 DataLoader worker): peak RSS "
                          f"**{_f(rss['peak_mib'], 1)} MiB**, first-to-last-quarter growth {_f(rss['max_growth_mib'], 1)} MiB "
                          f"({verdict(rss['max_growth_mib'], at_most=32)} flat within 32 MiB)")
+    ms = r.get("memory_scale")
+    if ms:
+        lines.append(f"- bounded memory, twice the scenes ({ms['train_scenes'][0]} vs {ms['train_scenes'][1]} train "
+                     f"scenes of {ms['keyframes_per_scene']} keyframes, default build incl. the sweeps set, "
+                     f"{ms['workers']} workers): peak worker RSS {_f(ms['small']['peak_mib'], 1)} -> "
+                     f"{_f(ms['large']['peak_mib'], 1)} MiB = **x{_f(ms['peak_rss_ratio'])}** (target <= 1.10x, "
+                     f"{verdict(ms['peak_rss_ratio'], at_most=1.1)}); measured by `{ms.get('command', 'pipeline bench --memory-scale-only')}`")
     return lines + [""]
 
 

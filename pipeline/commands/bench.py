@@ -38,6 +38,11 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
                    help="run only the index-scale measurement and write its JSON (--json); no report")
     p.add_argument("--index-scale-from", type=Path, default=None, metavar="JSON",
                    help="embed an earlier --index-scale-only result in this report instead of re-measuring")
+    p.add_argument("--memory-scale-only", action="store_true",
+                   help="run only the bounded-memory check (peak worker RSS, world vs twice the scenes) and write "
+                        "its JSON (--json)")
+    p.add_argument("--memory-scale-from", type=Path, default=None, metavar="JSON",
+                   help="embed an earlier --memory-scale-only result in this report")
     p.add_argument("--render-from", type=Path, default=None, metavar="JSON",
                    help="measure nothing: re-render the Markdown (--md, with --notes) from a saved results JSON")
     p.add_argument("--no-full-build", action="store_true", help="skip the default build (pre-training set, sweeps)")
@@ -89,11 +94,14 @@ def run(args: argparse.Namespace) -> int:
     notes = args.notes.read_text() if args.notes else None
     if args.index_scale_only:
         return _index_only(args)
+    if args.memory_scale_only:
+        return _memory_only(args)
     if args.render_from:
         from pipeline.bench.report import render
         from pipeline.files import atomic_write_bytes
 
         saved = json.loads(args.render_from.read_text())
+        _embed(saved, args)
         atomic_write_bytes(args.md, render(saved, command=saved["command"], notes=notes).encode())
         print(f"wrote {args.md} from {args.render_from}")
         return 0
@@ -107,9 +115,7 @@ def run(args: argparse.Namespace) -> int:
                             dataloader_workers=_ints(args.dataloader_workers))
         result = run_bench(opts)
     command = _command(args)
-    if args.index_scale_from:
-        earlier = json.loads(args.index_scale_from.read_text())
-        result["index_scale"] = {**earlier["index_scale"], "command": earlier.get("command")}
+    _embed(result, args)
     write(result, json_path=args.json, md_path=args.md, command=command, notes=notes)
     _print_summary(result)
     print(f"wrote {args.json} and {args.md}")
@@ -134,6 +140,30 @@ def _index_only(args: argparse.Namespace) -> int:
     print(json.dumps(ix, indent=1))
     print(f"wrote {args.json}")
     return 0
+
+
+def _memory_only(args: argparse.Namespace) -> int:
+    from pipeline.bench.machine import describe
+    from pipeline.bench.memory_scale import memory_scale
+    from pipeline.files import atomic_write_json
+
+    with tempfile.TemporaryDirectory(prefix="pipeline-bench-") as tmp:
+        work = args.work or Path(tmp)
+        work.mkdir(parents=True, exist_ok=True)
+        ms = memory_scale(work, train_scenes=max(1, min(args.scenes, 4)), keep=args.keep)
+    atomic_write_json(args.json, {"command": _command(args), "machine": describe(), "memory_scale": ms})
+    print(json.dumps(ms, indent=1))
+    print(f"wrote {args.json}")
+    return 0
+
+
+def _embed(result: dict[str, Any], args: argparse.Namespace) -> None:
+    """Put earlier --index-scale-only / --memory-scale-only results into this report."""
+    for flag, key in (("index_scale_from", "index_scale"), ("memory_scale_from", "memory_scale")):
+        path = getattr(args, flag, None)
+        if path:
+            earlier = json.loads(Path(path).read_text())
+            result[key] = {**earlier[key], "command": earlier.get("command")}
 
 
 def _ints(text: str) -> tuple[int, ...]:

@@ -53,8 +53,6 @@ class IndexStage(Stage):
         wanted = nu.split_scene_names(ctx.version, ctx.split)
         scenes = list(nu.iter_scenes(nusc, wanted))
         present = {s["name"] for s in scenes}
-        if len(present) < len(wanted):
-            log.warning("the dataroot holds %d of the %d scenes of split %s", len(present), len(wanted), ctx.split)
         partition_of = {s["name"]: f"p{i // config.scenes_per_partition:04d}" for i, s in enumerate(scenes)}
         keyframes: list[dict[str, Any]] = []
         sweeps: list[dict[str, Any]] = []
