@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import json
 import shlex
-import sys
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -123,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _command(args: argparse.Namespace) -> str:
-    argv = sys.argv[1:] if sys.argv and Path(sys.argv[0]).name in ("pipeline", "__main__.py") else []
+    argv = getattr(args, "_argv", None)
     return "pipeline " + shlex.join(argv) if argv else "pipeline bench " + _args_text(args)
 
 
