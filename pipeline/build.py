@@ -6,6 +6,7 @@ import dataclasses
 import json
 import logging
 import time
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Any, Iterable
 
@@ -189,14 +190,9 @@ def build(config: BuildConfig, *, split: str, nuscenes: str | Path, version: str
                        text=Path(text).resolve() if text else None, out=Path(out).resolve())
     names = selected_stages(stages)
     t0 = time.perf_counter()
-    summaries: list[StageSummary] = []
-    if client is None:
-        with dask_client(config.run.scheduler, config.run.workers) as own:
-            for name in names:
-                summaries.append(run_stage(own, get_stage(name), ctx, config))
-    else:
-        for name in names:
-            summaries.append(run_stage(client, get_stage(name), ctx, config))
+    session = nullcontext(client) if client is not None else dask_client(config.run.scheduler, config.run.workers)
+    with session as c:
+        summaries = [run_stage(c, get_stage(name), ctx, config) for name in names]
     report = {"split": split, "version": version, "stages": [s.to_dict() for s in summaries],
               "wall_s": round(time.perf_counter() - t0, 3), "config_hash": config.config_hash()}
     token_stats = None
