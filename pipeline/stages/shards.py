@@ -18,7 +18,7 @@ import logging
 import os
 from collections import OrderedDict
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Callable, Iterator
 
 import numpy as np
 
@@ -354,15 +354,22 @@ def _grouped(samples: list[tuple[str, str]]) -> dict[str, set[str]]:
     return out
 
 
+def _encoded(samples: list[tuple[str, str]], source_of: Callable[[str, set[str]], Any],
+             members_of: Callable[[Any, str], dict[str, bytes]]) -> Iterator[tuple[str, Any]]:
+    """(key, members) per sample in shard order, or (key, DataError) for a bad one; the upstream outputs
+    of each scene partition are loaded once (`source_of(pid, keys)`)."""
+    sources = {pid: source_of(pid, keys) for pid, keys in sorted(_grouped(samples).items())}
+    for key, pid in samples:
+        try:
+            yield key, members_of(sources[pid], key)
+        except DataError as err:
+            yield key, err
+
+
 def keyframe_samples(ctx: BuildContext, config: ShardsConfig, samples: list[tuple[str, str]],
                      upstream: dict[str, tuple[str, str, str | None]]) -> Iterator[tuple[str, Any]]:
-    """(token, members) per sample in shard order, or (token, DataError) for a bad one."""
-    sources = {pid: _KeyframeSource(ctx, pid, toks) for pid, toks in sorted(_grouped(samples).items())}
-    for token, pid in samples:
-        try:
-            yield token, _keyframe_members(ctx, config, sources[pid], token, upstream)
-        except DataError as err:
-            yield token, err
+    return _encoded(samples, lambda pid, toks: _KeyframeSource(ctx, pid, toks),
+                    lambda src, token: _keyframe_members(ctx, config, src, token, upstream))
 
 
 def _keyframe_members(ctx: BuildContext, config: ShardsConfig, src: _KeyframeSource, token: str,
@@ -408,12 +415,8 @@ class _SweepSource:
 
 def sweep_samples(ctx: BuildContext, config: ShardsConfig, samples: list[tuple[str, str]],
                   upstream: dict[str, tuple[str, str, str | None]]) -> Iterator[tuple[str, Any]]:
-    sources = {pid: _SweepSource(ctx, pid, keys) for pid, keys in sorted(_grouped(samples).items())}
-    for key, pid in samples:
-        try:
-            yield key, _sweep_members(ctx, config, sources[pid], key, upstream)
-        except DataError as err:
-            yield key, err
+    return _encoded(samples, lambda pid, keys: _SweepSource(ctx, pid, keys),
+                    lambda src, key: _sweep_members(ctx, config, src, key, upstream))
 
 
 def _sweep_members(ctx: BuildContext, config: ShardsConfig, src: _SweepSource, key: str,
