@@ -108,10 +108,9 @@ class Quarantine:
         return {k: dict(sorted(v.items())) for k, v in sorted(out.items())}
 
     def write_jsonl(self, path: Path) -> None:
-        from pipeline.files import atomic_write_bytes
+        from pipeline.files import atomic_write_jsonl
 
-        body = "".join(json.dumps(r.to_dict(), sort_keys=True) + "\n" for r in self.records)
-        atomic_write_bytes(path, body.encode())
+        atomic_write_jsonl(path, (r.to_dict() for r in self.records))
 
 
 def read_quarantine(paths: Iterable[Path]) -> list[QuarantineRecord]:

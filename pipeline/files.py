@@ -7,7 +7,7 @@ import json
 import os
 import tempfile
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Iterable, Iterator
 from contextlib import contextmanager
 from functools import lru_cache
 
@@ -61,6 +61,12 @@ def atomic_write_bytes(path: Path | str, data: bytes) -> None:
 
 def atomic_write_json(path: Path | str, obj: Any) -> None:
     atomic_write_bytes(path, (json.dumps(obj, indent=1, sort_keys=True) + "\n").encode())
+
+
+def atomic_write_jsonl(path: Path | str, rows: Iterable[Any], *, ensure_ascii: bool = True) -> None:
+    """One JSON object per line (sorted keys), written atomically."""
+    body = "".join(json.dumps(r, sort_keys=True, ensure_ascii=ensure_ascii) + "\n" for r in rows)
+    atomic_write_bytes(path, body.encode())
 
 
 def sha256_file(path: Path | str) -> str:

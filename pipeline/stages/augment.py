@@ -20,7 +20,7 @@ from typing import Any
 from pipeline.configs import AugmentConfig
 from pipeline.conversation import DESCRIPTION_TEMPLATES, caption_views, surround_caption
 from pipeline.errors import Quarantine
-from pipeline.files import atomic_write_bytes, atomic_write_json
+from pipeline.files import atomic_write_json, atomic_write_jsonl
 from pipeline.runner import BuildContext, Partition, PartResult, Stage, output_entry
 from pipeline.stages.text import load_text
 
@@ -92,9 +92,9 @@ class AugmentStage(Stage):
             counts["keyframes_with_captions"] += 1
             counts["keyframes_complete"] += len(examples) == 7
             counts["examples"] += len(examples)
-            lines.append(json.dumps({"sample_token": token, "masked": examples}, sort_keys=True, ensure_ascii=False))
+            lines.append({"sample_token": token, "masked": examples})
         path = ctx.stage_dir(self.name) / f"{part.id}.jsonl"
-        atomic_write_bytes(path, "".join(line + "\n" for line in lines).encode())
+        atomic_write_jsonl(path, lines, ensure_ascii=False)
         rel, entry = output_entry(ctx.stage_dir(self.name), path)
         result = {"in": len(tokens), "out": counts["examples"], **{k: counts[k] for k in (
             "examples", "keyframes_with_captions", "keyframes_without_captions", "keyframes_complete")},

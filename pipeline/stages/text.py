@@ -27,7 +27,7 @@ import pyarrow.parquet as pq
 from pipeline.config import stable_hash
 from pipeline.configs import TextConfig
 from pipeline.errors import Quarantine
-from pipeline.files import atomic_write_bytes, atomic_write_json, sha256_file
+from pipeline.files import atomic_write_bytes, atomic_write_json, atomic_write_jsonl, sha256_file
 from pipeline.runner import BuildContext, Partition, PartResult, Stage, output_entry
 from pipeline.sources.records import TextRecord
 
@@ -113,7 +113,7 @@ class TextStage(Stage):
         out_dir = ctx.stage_dir(self.name) / source
         outputs: dict[str, dict[str, Any]] = {}
         orphan_path = out_dir / "_orphans.jsonl"   # listed, never silently dropped
-        atomic_write_bytes(orphan_path, "".join(json.dumps(o, sort_keys=True) + "\n" for o in orphans).encode())
+        atomic_write_jsonl(orphan_path, orphans)
         rel, entry = output_entry(ctx.stage_dir(self.name), orphan_path)
         outputs[rel] = entry
         covered: set[str] = set()
