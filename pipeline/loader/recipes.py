@@ -27,6 +27,7 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
+from pipeline.config import Config
 from pipeline.constants import CAMERAS
 from pipeline.errors import DataError, PipelineError
 
@@ -54,8 +55,8 @@ _RGB_FLAG = _rgb_flag()
 
 
 @dataclasses.dataclass(frozen=True)
-class RecipeOptions:
-    """Loader options shared by every recipe (frozen, plain)."""
+class RecipeOptions(Config):
+    """Loader options shared by every recipe (frozen; to_dict/from_dict from `pipeline.config.Config`)."""
 
     scale_depth: bool = False        # ray_depth (and ray_origin) multiplied by 1/51.2 (HERMES units)
     points: bool = True              # include frames[k]["points"] (N, 5)
@@ -69,13 +70,6 @@ class RecipeOptions:
     def __post_init__(self) -> None:
         if self.image_reduce not in REDUCE_FLAGS:
             raise ValueError(f"image_reduce must be one of {sorted(REDUCE_FLAGS)}, got {self.image_reduce}")
-
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> "RecipeOptions":
-        return cls(**d)
 
 
 @dataclasses.dataclass(frozen=True)
